@@ -1,0 +1,5 @@
+//! Integration tests: one binary, one module per area.
+mod analysis;
+mod engine;
+mod geometry;
+mod store;
