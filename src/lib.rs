@@ -5,6 +5,7 @@
 //! Data flows one way: manifest → jobs → simulation → stored states → reducer → results.
 
 pub mod analysis;
+pub mod bench;
 pub mod engine;
 pub mod geometry;
 pub mod math;

@@ -1,1 +1,697 @@
-//! engine (to be built).
+//! The simulation engine: one time step of the polygon DEM, and the per-step scratch it needs.
+//!
+//! Stage order of a step (written down once, here):
+//! 1. **predict** — Gear predictor for every movable particle (x, y, φ and their derivatives);
+//! 2. **world vertices** — body-frame polygons placed at the predicted positions;
+//! 3. **broad phase** — rebuild the Verlet list only if a particle moved more than half the
+//!    skin (or particles were added/removed); also where non-finite or escaped particles are
+//!    caught;
+//! 4. **narrow phase + contact law** — overlap polygon and forces for every candidate pair, in
+//!    parallel, each pair writing only its own slots (history and result);
+//! 5. **accumulate** — forces and torques summed per particle in pair order (fixed order ⇒ the
+//!    same bits for any thread count), plus gravity;
+//! 6. **correct** — Gear corrector with the accelerations at the predicted state.
+//!
+//! Protocols (pouring, gravity ramps, rest detection) act between steps through
+//! [`Simulation`]'s methods; they are not special cases in here.
+
+pub mod broad_phase;
+pub mod contact_law;
+pub mod floor;
+pub mod gear;
+
+use std::time::{Duration, Instant};
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::{self, ContactFrame, Overlap};
+use crate::math::{vec2, Vec2};
+use crate::model::params::{IntegratorParams, Material};
+use crate::model::particles::{pair_key, ContactMemory, Coords, GEAR_ORDER};
+use crate::model::snapshot::{ContactTable, ParticleTable, StateSnapshot};
+use crate::model::state::SimState;
+use broad_phase::NeighbourList;
+use contact_law::{ContactBodies, ContactForce, ContactLaw};
+
+/// Everything the engine needs besides the state.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct EngineParams {
+    pub material: Material,
+    pub integrator: IntegratorParams,
+    /// Artificial viscous drag rate in 1/s (force −rate·m·v, torque −rate·I·ω). Zero for all
+    /// physics; only used to settle benchmark packings quickly.
+    pub drag_rate: f64,
+}
+
+/// A failure that ends a job: the simulation can no longer be trusted.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EngineError {
+    #[error(
+        "particle {inner} lies completely inside particle {outer} at t = {time} s: the time step \
+         is too large or the overlap too deep"
+    )]
+    Contained { inner: u32, outer: u32, time: f64 },
+    #[error("particle {id} has a non-finite position at t = {time} s (the integration diverged)")]
+    NonFinite { id: u32, time: f64 },
+    #[error("particle {id} escaped upwards (y = {y} m above the ceiling {ceiling} m) at t = {time} s")]
+    Escaped { id: u32, y: f64, ceiling: f64, time: f64 },
+    #[error(
+        "time step dt = {dt:e} s is too large for the smallest particle (mass {mass:e} kg): \
+         the limit is T_min/10 = {limit:e} s with T_min = 2π·sqrt(m/(2Y)); use dt ≤ {warn:e} s (T_min/20)"
+    )]
+    UnstableTimeStep { dt: f64, limit: f64, warn: f64, mass: f64 },
+}
+
+/// Wall time spent in each stage of the step (not part of the physics).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StageTimes {
+    pub predict: Duration,
+    pub broad_phase: Duration,
+    pub narrow_phase: Duration,
+    pub accumulate: Duration,
+    pub correct: Duration,
+}
+
+impl StageTimes {
+    /// Sum over stages.
+    pub fn total(&self) -> Duration {
+        self.predict + self.broad_phase + self.narrow_phase + self.accumulate + self.correct
+    }
+}
+
+/// Per-pair outcome of the narrow phase (scratch). Only `status` is meaningful for pairs that
+/// are apart; the rest is what the step applied to a touching pair (also what snapshots report).
+#[derive(Debug, Clone, Copy, Default)]
+struct PairOutcome {
+    status: PairStatus,
+    force: ContactForce,
+    point: Vec2,
+    normal: Vec2,
+    area: f64,
+    char_length: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+enum PairStatus {
+    #[default]
+    Apart,
+    Touching,
+    /// j inside i (`Contained`), or i inside j: the job has failed.
+    Contained,
+}
+
+/// Per-pair history slot, parallel to the neighbour list (scratch view of `SimState::contacts`).
+#[derive(Debug, Clone, Copy, Default)]
+struct PairMemory {
+    area: f64,
+    spring: f64,
+}
+
+/// Buffers the step reuses; all can be rebuilt from the state at will.
+#[derive(Debug, Default)]
+struct Scratch {
+    list: NeighbourList,
+    /// Per-pair history while the list is valid; `SimState::contacts` is written from it
+    /// before the list changes and whenever the state is read.
+    memory: Vec<PairMemory>,
+    outcome: Vec<PairOutcome>,
+    /// World-frame vertices, same offsets as the body-frame ones.
+    world: Vec<Vec2>,
+    /// Velocities (vx, vy, ω) at the predicted state.
+    velocity: Vec<Coords>,
+    /// Accumulated forces and torques.
+    load: Vec<Coords>,
+}
+
+/// A running simulation: the state, the parameters and the scratch of the step.
+pub struct Simulation {
+    state: SimState,
+    params: EngineParams,
+    law: ContactLaw,
+    scratch: Scratch,
+    pool: Option<rayon::ThreadPool>,
+    threads: usize,
+    /// True while `scratch.memory` is authoritative (not yet written to `state.contacts`).
+    memory_live: bool,
+    /// Wall time per stage so far.
+    pub times: StageTimes,
+    /// Warnings raised so far (e.g. a time step close to the stability limit).
+    pub warnings: Vec<String>,
+}
+
+/// Chunk of items handed to one rayon task for a loop over `len` items. Results never depend
+/// on it: every item writes only its own slots.
+fn chunk_len(len: usize, threads: usize) -> usize {
+    (len / (4 * threads.max(1))).clamp(64, 4096)
+}
+
+impl Simulation {
+    /// A simulation of `state` with `threads` worker threads for the force loop (1 = serial).
+    pub fn new(mut state: SimState, params: EngineParams, threads: usize) -> Self {
+        let dt = params.integrator.dt;
+        if state.gear_dt == 0.0 {
+            state.gear_dt = dt;
+        }
+        let pool = (threads > 1).then(|| {
+            rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool")
+        });
+        Self {
+            law: ContactLaw::new(&params.material, dt),
+            state,
+            params,
+            scratch: Scratch::default(),
+            pool,
+            threads: threads.max(1),
+            memory_live: false,
+            times: StageTimes::default(),
+            warnings: Vec::new(),
+        }
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &EngineParams {
+        &self.params
+    }
+
+    /// The complete state, with the contact history brought up to date.
+    pub fn state(&mut self) -> &SimState {
+        self.sync_memory();
+        &self.state
+    }
+
+    /// Consumes the simulation and returns its complete state.
+    pub fn into_state(mut self) -> SimState {
+        self.sync_memory();
+        self.state
+    }
+
+    /// Read-only access to state fields that the step keeps current (everything but
+    /// `contacts`, which [`Simulation::state`] syncs).
+    pub fn state_view(&self) -> &SimState {
+        &self.state
+    }
+
+    /// Sets the magnitude of gravity (m/s², acting along −y) for the following steps.
+    pub fn set_gravity(&mut self, g: f64) {
+        self.state.gravity = g;
+    }
+
+    /// Number of neighbour-list rebuilds so far (in this process).
+    pub fn neighbour_rebuilds(&self) -> u64 {
+        self.scratch.list.rebuilds
+    }
+
+    /// Number of touching pairs found by the last step.
+    pub fn touching_pairs(&self) -> usize {
+        self.scratch.outcome.iter().filter(|o| o.status == PairStatus::Touching).count()
+    }
+
+    /// Number of candidate pairs in the current neighbour list.
+    pub fn candidate_pairs(&self) -> usize {
+        self.scratch.list.pairs.len()
+    }
+
+    /// Changes the time step (rescaling the Gear derivatives).
+    pub fn set_dt(&mut self, dt: f64) {
+        gear::rescale(&mut self.state.particles.gear, self.state.gear_dt, dt);
+        self.state.gear_dt = dt;
+        self.params.integrator.dt = dt;
+        self.law = ContactLaw::new(&self.params.material, dt);
+    }
+
+    /// Sets the artificial drag rate (1/s); see [`EngineParams::drag_rate`].
+    pub fn set_drag_rate(&mut self, rate: f64) {
+        self.params.drag_rate = rate;
+    }
+
+    /// Adds a particle with body-frame vertices `local` (CCW, centroid at the origin), centre
+    /// `position` (m), angle `angle` (rad), velocity `velocity` (m/s) and angular velocity
+    /// `omega` (rad/s). Returns its id. Fails if the time step is unstable for its mass.
+    pub fn add_particle(
+        &mut self,
+        local: &[Vec2],
+        position: Vec2,
+        angle: f64,
+        velocity: Vec2,
+        omega: f64,
+        fixed: bool,
+    ) -> Result<u32, EngineError> {
+        let props = geometry::mass_properties_polygon(local);
+        let rho = self.params.material.density;
+        let mass = rho * props.area;
+        let inertia = rho * props.polar_moment;
+        if !fixed {
+            self.check_time_step(mass)?;
+        }
+        self.sync_memory();
+        let dt = self.state.gear_dt;
+        let verts: Vec<[f64; 2]> =
+            local.iter().map(|v| [v.x - props.centroid.x, v.y - props.centroid.y]).collect();
+        let id = self.state.next_id;
+        self.state.next_id += 1;
+        self.state.particles.push(
+            id,
+            fixed,
+            props.area,
+            mass,
+            inertia,
+            &verts,
+            [position.x, position.y, angle],
+            if fixed { [0.0; 3] } else { [velocity.x * dt, velocity.y * dt, omega * dt] },
+        );
+        if !fixed {
+            // A new particle starts in free fall: its scaled acceleration is −g·Δt²/2, so that
+            // free flight is integrated exactly from the first step.
+            let last = self.state.particles.len() - 1;
+            self.state.particles.gear[2][last] = [0.0, 0.5 * dt * dt * -self.state.gravity, 0.0];
+        }
+        self.scratch.list.invalidate();
+        Ok(id)
+    }
+
+    fn check_time_step(&mut self, mass: f64) -> Result<(), EngineError> {
+        let period = 2.0 * std::f64::consts::PI * (mass / (2.0 * self.params.material.youngs_modulus)).sqrt();
+        let dt = self.params.integrator.dt;
+        let (warn, limit) = (period / 20.0, period / 10.0);
+        if dt > limit {
+            return Err(EngineError::UnstableTimeStep { dt, limit, warn, mass });
+        }
+        if dt > warn && self.warnings.is_empty() {
+            let msg = format!(
+                "time step dt = {dt:e} s exceeds T_min/20 = {warn:e} s for a particle of mass {mass:e} kg; results may be inaccurate"
+            );
+            self.warnings.push(msg);
+        }
+        Ok(())
+    }
+
+    /// Removes every movable particle whose centre lies below `y_min` (m); returns how many.
+    pub fn remove_below(&mut self, y_min: f64) -> usize {
+        let p = &self.state.particles;
+        let remove: Vec<bool> =
+            (0..p.len()).map(|k| !p.fixed[k] && p.gear[0][k][1] < y_min).collect();
+        let count = remove.iter().filter(|&&r| r).count();
+        if count == 0 {
+            return 0;
+        }
+        let gone: std::collections::BTreeSet<u32> =
+            (0..p.len()).filter(|&k| remove[k]).map(|k| p.id[k]).collect();
+        self.sync_memory();
+        self.state.contacts.retain(|c| {
+            !gone.contains(&((c.key >> 32) as u32)) && !gone.contains(&(c.key as u32))
+        });
+        self.state.particles.retain_rows(&remove);
+        self.state.removed += count as u64;
+        self.scratch.list.invalidate();
+        count
+    }
+
+    /// Advances the simulation by one time step.
+    pub fn step(&mut self) -> Result<(), EngineError> {
+        let dt = self.params.integrator.dt;
+        debug_assert_eq!(dt, self.state.gear_dt);
+        let clock = Instant::now();
+        self.predict();
+        self.update_world_vertices();
+        let after_predict = Instant::now();
+        if self.scratch.list.needs_rebuild(&self.state.particles.gear[0]) {
+            self.check_positions()?;
+            self.rebuild_neighbours();
+        }
+        let after_broad = Instant::now();
+        self.evaluate_pairs();
+        let after_narrow = Instant::now();
+        self.check_contained()?;
+        self.accumulate();
+        let after_accumulate = Instant::now();
+        self.correct();
+        self.state.steps += 1;
+        self.state.time = self.state.steps as f64 * dt;
+        let end = Instant::now();
+        let t = &mut self.times;
+        t.predict += after_predict - clock;
+        t.broad_phase += after_broad - after_predict;
+        t.narrow_phase += after_narrow - after_broad;
+        t.accumulate += after_accumulate - after_narrow;
+        t.correct += end - after_accumulate;
+        Ok(())
+    }
+
+    fn run_parallel<F: FnOnce() + Send>(pool: &Option<rayon::ThreadPool>, f: F) {
+        match pool {
+            Some(pool) => pool.install(f),
+            None => f(),
+        }
+    }
+
+    fn predict(&mut self) {
+        let p = &mut self.state.particles;
+        let [r0, r1, r2, r3, r4, r5] = &mut p.gear;
+        let fixed = &p.fixed;
+        let chunk = chunk_len(fixed.len(), self.threads);
+        Self::run_parallel(&self.pool, || {
+            r0.par_chunks_mut(chunk)
+                .zip(r1.par_chunks_mut(chunk))
+                .zip(r2.par_chunks_mut(chunk))
+                .zip(r3.par_chunks_mut(chunk))
+                .zip(r4.par_chunks_mut(chunk))
+                .zip(r5.par_chunks_mut(chunk))
+                .zip(fixed.par_chunks(chunk))
+                .for_each(|((((((a, b), c), d), e), f), fx)| {
+                    for k in 0..a.len() {
+                        if !fx[k] {
+                            gear::predict([
+                                &mut a[k], &mut b[k], &mut c[k], &mut d[k], &mut e[k], &mut f[k],
+                            ]);
+                        }
+                    }
+                });
+        });
+    }
+
+    fn update_world_vertices(&mut self) {
+        let p = &self.state.particles;
+        let s = &mut self.scratch;
+        let inv_dt = 1.0 / self.state.gear_dt;
+        s.world.resize(p.local_vertices.len(), Vec2::zeros());
+        s.velocity.resize(p.len(), [0.0; 3]);
+        for k in 0..p.len() {
+            let q = p.gear[0][k];
+            let v = p.gear[1][k];
+            s.velocity[k] = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
+            let (sin, cos) = q[2].sin_cos();
+            let (a, b) = (p.vertex_offsets[k] as usize, p.vertex_offsets[k + 1] as usize);
+            for (w, l) in s.world[a..b].iter_mut().zip(&p.local_vertices[a..b]) {
+                *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
+            }
+        }
+    }
+
+    fn check_positions(&self) -> Result<(), EngineError> {
+        let p = &self.state.particles;
+        let ceiling = self.params.integrator.ceiling;
+        for k in 0..p.len() {
+            let q = p.gear[0][k];
+            if !(q[0].is_finite() && q[1].is_finite() && q[2].is_finite()) {
+                return Err(EngineError::NonFinite { id: p.id[k], time: self.state.time });
+            }
+            if q[1] > ceiling {
+                return Err(EngineError::Escaped {
+                    id: p.id[k],
+                    y: q[1],
+                    ceiling,
+                    time: self.state.time,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes the live per-pair history into `state.contacts` (sorted by id pair).
+    fn sync_memory(&mut self) {
+        if !self.memory_live {
+            return;
+        }
+        let ids = &self.state.particles.id;
+        let contacts = &mut self.state.contacts;
+        contacts.clear();
+        for (&(i, j), m) in self.scratch.list.pairs.iter().zip(&self.scratch.memory) {
+            if m.area > 0.0 {
+                contacts.push(ContactMemory {
+                    key: pair_key(ids[i as usize], ids[j as usize]),
+                    area: m.area,
+                    spring: m.spring,
+                });
+            }
+        }
+        self.memory_live = false;
+    }
+
+    fn rebuild_neighbours(&mut self) {
+        self.sync_memory();
+        let p = &self.state.particles;
+        let skin = self.params.integrator.verlet_skin;
+        self.scratch.list.rebuild(&p.gear[0], &p.radius, &p.fixed, skin);
+        // Load the history into the new pair slots (both sequences are sorted by id pair).
+        let pairs = &self.scratch.list.pairs;
+        let memory = &mut self.scratch.memory;
+        memory.clear();
+        memory.resize(pairs.len(), PairMemory::default());
+        let mut c = 0;
+        let contacts = &self.state.contacts;
+        for (slot, &(i, j)) in memory.iter_mut().zip(pairs) {
+            let key = pair_key(p.id[i as usize], p.id[j as usize]);
+            while c < contacts.len() && contacts[c].key < key {
+                c += 1;
+            }
+            if c < contacts.len() && contacts[c].key == key {
+                *slot = PairMemory { area: contacts[c].area, spring: contacts[c].spring };
+            }
+        }
+        self.scratch.outcome.resize(pairs.len(), PairOutcome::default());
+        self.memory_live = true;
+    }
+
+    fn evaluate_pairs(&mut self) {
+        let p = &self.state.particles;
+        let s = &mut self.scratch;
+        let ctx = PairContext {
+            positions: &p.gear[0],
+            velocity: &s.velocity,
+            radius: &p.radius,
+            offsets: &p.vertex_offsets,
+            world: &s.world,
+            inv_mass: &p.inv_mass,
+            inv_inertia: &p.inv_inertia,
+            law: &self.law,
+            rule: self.params.material.contact_point,
+        };
+        let pairs = &s.list.pairs;
+        let memory = &mut s.memory;
+        let outcome = &mut s.outcome;
+        let chunk = chunk_len(pairs.len(), self.threads);
+        Self::run_parallel(&self.pool, || {
+            pairs
+                .par_chunks(chunk)
+                .zip(memory.par_chunks_mut(chunk))
+                .zip(outcome.par_chunks_mut(chunk))
+                .for_each(|((pairs, memory), outcome)| {
+                    for ((&(i, j), mem), out) in pairs.iter().zip(memory).zip(outcome) {
+                        match ctx.evaluate(i as usize, j as usize, mem.area, mem.spring) {
+                            PairEval::Apart => {
+                                *mem = PairMemory::default();
+                                out.status = PairStatus::Apart;
+                            }
+                            PairEval::Contained => out.status = PairStatus::Contained,
+                            PairEval::Touching { area, force, frame } => {
+                                *mem = PairMemory { area, spring: force.spring };
+                                *out = PairOutcome {
+                                    status: PairStatus::Touching,
+                                    force,
+                                    point: frame.point,
+                                    normal: frame.normal,
+                                    area,
+                                    char_length: frame.char_length,
+                                };
+                            }
+                        }
+                    }
+                });
+        });
+    }
+
+    fn check_contained(&self) -> Result<(), EngineError> {
+        let s = &self.scratch;
+        if let Some(k) = s.outcome.iter().position(|o| o.status == PairStatus::Contained) {
+            let (i, j) = s.list.pairs[k];
+            let p = &self.state.particles;
+            let (inner, outer) = if p.area[i as usize] < p.area[j as usize] { (i, j) } else { (j, i) };
+            return Err(EngineError::Contained {
+                inner: p.id[inner as usize],
+                outer: p.id[outer as usize],
+                time: self.state.time,
+            });
+        }
+        Ok(())
+    }
+
+    fn accumulate(&mut self) {
+        let p = &self.state.particles;
+        let s = &mut self.scratch;
+        s.load.clear();
+        s.load.resize(p.len(), [0.0; 3]);
+        for (&(i, j), o) in s.list.pairs.iter().zip(&s.outcome) {
+            if o.status == PairStatus::Touching {
+                let (i, j, f) = (i as usize, j as usize, &o.force);
+                s.load[i][0] -= f.force_on_j.x;
+                s.load[i][1] -= f.force_on_j.y;
+                s.load[i][2] += f.torque_i;
+                s.load[j][0] += f.force_on_j.x;
+                s.load[j][1] += f.force_on_j.y;
+                s.load[j][2] += f.torque_j;
+            }
+        }
+    }
+
+    fn correct(&mut self) {
+        let dt = self.state.gear_dt;
+        let half_dt2 = 0.5 * dt * dt;
+        let g = self.state.gravity;
+        let drag = self.params.drag_rate;
+        let p = &mut self.state.particles;
+        let load = &self.scratch.load;
+        let velocity = &self.scratch.velocity;
+        let (inv_mass, inv_inertia, fixed) = (&p.inv_mass, &p.inv_inertia, &p.fixed);
+        let [r0, r1, r2, r3, r4, r5] = &mut p.gear;
+        for k in 0..fixed.len() {
+            if fixed[k] {
+                continue;
+            }
+            let (f, v) = (load[k], velocity[k]);
+            let accel = [
+                f[0] * inv_mass[k] - drag * v[0],
+                f[1] * inv_mass[k] - g - drag * v[1],
+                f[2] * inv_inertia[k] - drag * v[2],
+            ];
+            gear::correct(
+                [&mut r0[k], &mut r1[k], &mut r2[k], &mut r3[k], &mut r4[k], &mut r5[k]],
+                accel,
+                half_dt2,
+            );
+        }
+    }
+
+    /// Total kinetic energy of the movable particles, J/m.
+    pub fn kinetic_energy(&self) -> f64 {
+        let p = &self.state.particles;
+        let inv_dt = 1.0 / self.state.gear_dt;
+        (0..p.len())
+            .filter(|&k| !p.fixed[k])
+            .map(|k| {
+                let v = p.gear[1][k];
+                let (vx, vy, w) = (v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt);
+                0.5 * p.mass[k] * (vx * vx + vy * vy) + 0.5 * p.inertia[k] * w * w
+            })
+            .sum()
+    }
+
+    /// Recorded snapshot of the current state: particles (corrected positions and velocities,
+    /// world vertices) and every touching contact with the geometry and forces that the last
+    /// step applied (evaluated at that step's predicted state, which differs from the corrected
+    /// one by the corrector's update: round-off for a pile at rest). Before the first step
+    /// there are no contacts.
+    pub fn snapshot(&mut self) -> StateSnapshot {
+        self.sync_memory();
+        let st = &self.state;
+        let p = &st.particles;
+        let inv_dt = 1.0 / st.gear_dt;
+        let mut world = Vec::with_capacity(p.local_vertices.len());
+        let mut velocity = Vec::with_capacity(p.len());
+        let mut table = ParticleTable { vertex_offsets: vec![0], ..Default::default() };
+        for k in 0..p.len() {
+            let q = p.gear[0][k];
+            let v = p.gear[1][k];
+            velocity.push([v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt]);
+            let (sin, cos) = q[2].sin_cos();
+            for l in p.local_vertices_of(k) {
+                let w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
+                world.push(w);
+                table.vertices_x.push(w.x);
+                table.vertices_y.push(w.y);
+            }
+            table.vertex_offsets.push(world.len() as u32);
+            table.id.push(p.id[k]);
+            table.fixed.push(p.fixed[k]);
+            table.x.push(q[0]);
+            table.y.push(q[1]);
+            table.theta.push(q[2]);
+            table.vx.push(velocity[k][0]);
+            table.vy.push(velocity[k][1]);
+            table.omega.push(velocity[k][2]);
+            table.area.push(p.area[k]);
+            table.mass.push(p.mass[k]);
+            table.inertia.push(p.inertia[k]);
+        }
+        // Contacts as the last step applied them (evaluated at its predicted state).
+        let mut contacts = ContactTable::default();
+        for (&(i, j), o) in self.scratch.list.pairs.iter().zip(&self.scratch.outcome) {
+            if o.status != PairStatus::Touching {
+                continue;
+            }
+            let f = &o.force;
+            contacts.i.push(p.id[i as usize]);
+            contacts.j.push(p.id[j as usize]);
+            contacts.sx.push(o.point.x);
+            contacts.sy.push(o.point.y);
+            contacts.nx.push(o.normal.x);
+            contacts.ny.push(o.normal.y);
+            contacts.overlap_area.push(o.area);
+            contacts.char_length.push(o.char_length);
+            contacts.fn_total.push(f.fn_total);
+            contacts.fn_elastic.push(f.fn_elastic);
+            contacts.ft.push(f.ft);
+            contacts.fx.push(f.force_on_j.x);
+            contacts.fy.push(f.force_on_j.y);
+            contacts.mu_eff.push(if f.fn_elastic > 0.0 { f.ft.abs() / f.fn_elastic } else { 0.0 });
+        }
+        StateSnapshot { time: st.time, gravity: st.gravity, particles: table, contacts }
+    }
+}
+
+/// Read-only inputs of the narrow phase for one step.
+struct PairContext<'a> {
+    positions: &'a [Coords],
+    velocity: &'a [Coords],
+    radius: &'a [f64],
+    offsets: &'a [u32],
+    world: &'a [Vec2],
+    inv_mass: &'a [f64],
+    inv_inertia: &'a [f64],
+    law: &'a ContactLaw,
+    rule: crate::model::params::ContactPointRule,
+}
+
+enum PairEval {
+    Apart,
+    Contained,
+    Touching { area: f64, force: ContactForce, frame: ContactFrame },
+}
+
+impl PairContext<'_> {
+    #[inline]
+    fn evaluate(&self, i: usize, j: usize, area_prev: f64, spring_prev: f64) -> PairEval {
+        let (qi, qj) = (self.positions[i], self.positions[j]);
+        let (dx, dy) = (qj[0] - qi[0], qj[1] - qi[1]);
+        let reach = self.radius[i] + self.radius[j];
+        if dx * dx + dy * dy >= reach * reach {
+            return PairEval::Apart;
+        }
+        let wi = &self.world[self.offsets[i] as usize..self.offsets[i + 1] as usize];
+        let wj = &self.world[self.offsets[j] as usize..self.offsets[j + 1] as usize];
+        match geometry::overlap_polygon_polygon(wi, wj) {
+            Overlap::Separate => PairEval::Apart,
+            Overlap::Contained => PairEval::Contained,
+            Overlap::Overlapping(g) => {
+                let (xi, xj) = (vec2(qi[0], qi[1]), vec2(qj[0], qj[1]));
+                let frame = geometry::contact_frame(&g, xi, xj, self.rule);
+                let (vi, vj) = (self.velocity[i], self.velocity[j]);
+                let bodies = ContactBodies {
+                    v_i: vec2(vi[0], vi[1]),
+                    omega_i: vi[2],
+                    v_j: vec2(vj[0], vj[1]),
+                    omega_j: vj[2],
+                    inv_mass_i: self.inv_mass[i],
+                    inv_mass_j: self.inv_mass[j],
+                    inv_inertia_i: self.inv_inertia[i],
+                    inv_inertia_j: self.inv_inertia[j],
+                };
+                let force = self.law.evaluate(g.area, area_prev, spring_prev, &frame, &bodies);
+                PairEval::Touching { area: g.area, force, frame }
+            }
+        }
+    }
+}
+
+/// Order of the Gear method's derivative arrays, re-exported for protocol code.
+pub const ORDER: usize = GEAR_ORDER;

@@ -1,1 +1,350 @@
-//! engine tests.
+//! Engine verification against closed-form physics: free fall, contact conservation laws,
+//! restitution, a block on an incline, a settled column's floor reaction, and thread-count
+//! determinism.
+
+use sandpile::engine::contact_law::{ContactBodies, ContactLaw};
+use sandpile::engine::floor::add_floor;
+use sandpile::engine::{EngineError, EngineParams, Simulation};
+use sandpile::geometry::{self, contact_frame, random_polygon, Overlap};
+use sandpile::math::{cross, rotate, vec2, Vec2};
+use sandpile::model::params::{ContactPointRule, Material, ShapeParams};
+use sandpile::model::rng::SimRng;
+use sandpile::model::state::SimState;
+
+fn params(dt: f64) -> EngineParams {
+    let mut p = EngineParams::default();
+    p.integrator.dt = dt;
+    p
+}
+
+fn sim_with_gravity(g: f64, params: EngineParams, threads: usize) -> Simulation {
+    let state = SimState { gravity: g, gear_dt: params.integrator.dt, ..Default::default() };
+    Simulation::new(state, params, threads)
+}
+
+fn rectangle(w: f64, h: f64) -> Vec<Vec2> {
+    vec![vec2(-w / 2.0, -h / 2.0), vec2(w / 2.0, -h / 2.0), vec2(w / 2.0, h / 2.0), vec2(-w / 2.0, h / 2.0)]
+}
+
+fn rotated(poly: &[Vec2], angle: f64) -> Vec<Vec2> {
+    poly.iter().map(|v| rotate(*v, angle.cos(), angle.sin())).collect()
+}
+
+#[test]
+fn free_fall_matches_half_g_t_squared() {
+    let dt = 1e-5;
+    let mut sim = sim_with_gravity(9.81, params(dt), 1);
+    let shape = ShapeParams::default();
+    let poly = random_polygon(&mut SimRng::from_seed_u64(3), &shape);
+    sim.add_particle(&poly, vec2(0.1, 2.0), 0.3, vec2(0.5, 0.0), 1.5, false).unwrap();
+    let steps = 20_000;
+    for _ in 0..steps {
+        sim.step().unwrap();
+    }
+    let st = sim.state();
+    let t = st.time;
+    let q = st.particles.gear[0][0];
+    let y_exact = 2.0 - 0.5 * 9.81 * t * t;
+    let x_exact = 0.1 + 0.5 * t;
+    let phi_exact = 0.3 + 1.5 * t;
+    assert!((t - steps as f64 * dt).abs() < 1e-15);
+    assert!((q[1] - y_exact).abs() < 1e-12, "y {} vs {}", q[1], y_exact);
+    assert!((q[0] - x_exact).abs() < 1e-12, "x {} vs {}", q[0], x_exact);
+    assert!((q[2] - phi_exact).abs() < 1e-12, "phi {} vs {}", q[2], phi_exact);
+    let vy = st.particles.gear[1][0][1] / dt;
+    assert!((vy + 9.81 * t).abs() < 1e-9, "vy {vy}");
+}
+
+/// Two random polygons overlapping a little, with arbitrary velocities.
+fn overlapping_pair(seed: u64) -> (Vec<Vec2>, Vec<Vec2>, Vec2, Vec2) {
+    let mut rng = SimRng::from_seed_u64(seed);
+    let shape = ShapeParams::default();
+    let a = random_polygon(&mut rng, &shape);
+    let b = random_polygon(&mut rng, &shape);
+    // Move b along a random direction until the overlap is small but positive.
+    let dir = {
+        let t = rng.uniform_in(0.0, std::f64::consts::TAU);
+        vec2(t.cos(), t.sin())
+    };
+    let xa = vec2(0.01, 0.02);
+    let mut dist = 0.0;
+    loop {
+        dist += 1e-5;
+        let xb = xa + dir * dist;
+        let wa: Vec<Vec2> = a.iter().map(|v| v + xa).collect();
+        let wb: Vec<Vec2> = b.iter().map(|v| v + xb).collect();
+        if let Overlap::Separate = geometry::overlap_polygon_polygon(&wa, &wb) {
+            let xb = xa + dir * (dist - 5e-4);
+            return (a, b, xa, xb);
+        }
+    }
+}
+
+#[test]
+fn a_contact_obeys_newtons_third_law_and_conserves_angular_momentum() {
+    let material = Material::default();
+    let law = ContactLaw::new(&material, 2e-6);
+    for seed in 0..50 {
+        let (a, b, xa, xb) = overlapping_pair(seed);
+        let wa: Vec<Vec2> = a.iter().map(|v| v + xa).collect();
+        let wb: Vec<Vec2> = b.iter().map(|v| v + xb).collect();
+        let Overlap::Overlapping(g) = geometry::overlap_polygon_polygon(&wa, &wb) else {
+            panic!("seed {seed}: expected overlap");
+        };
+        let frame = contact_frame(&g, xa, xb, ContactPointRule::Midpoint);
+        let bodies = ContactBodies {
+            v_i: vec2(0.3, -0.1),
+            omega_i: 4.0,
+            v_j: vec2(-0.2, 0.05),
+            omega_j: -2.0,
+            inv_mass_i: 1.0 / 0.2,
+            inv_mass_j: 1.0 / 0.25,
+            inv_inertia_i: 1.0 / 2e-6,
+            inv_inertia_j: 1.0 / 3e-6,
+        };
+        let f = law.evaluate(g.area, 0.5 * g.area, 1e-3, &frame, &bodies);
+        let on_j = f.force_on_j;
+        let on_i = -on_j;
+        // Third law: the forces are exactly opposite (by construction) and both act at s.
+        assert_eq!((on_i + on_j).norm(), 0.0);
+        // Angular momentum about the origin: r×F + T summed over both bodies vanishes.
+        let l_rate = f.torque_i + cross(xa, on_i) + f.torque_j + cross(xb, on_j);
+        let scale = on_j.norm() * (xa.norm() + xb.norm() + frame.r_i.norm());
+        assert!(l_rate.abs() <= 1e-14 * scale, "seed {seed}: dL/dt = {l_rate:e}");
+        // Repulsive normal part and Coulomb cap.
+        assert!(f.fn_total >= 0.0 && f.fn_elastic > 0.0);
+        assert!(f.ft.abs() <= material.friction * f.fn_elastic * (1.0 + 1e-12));
+        assert!(on_j.dot(&frame.normal) >= 0.0);
+    }
+}
+
+#[test]
+fn a_collision_conserves_linear_momentum_and_angular_momentum() {
+    let dt = 2e-6;
+    let mut sim = sim_with_gravity(0.0, params(dt), 1);
+    let shape = ShapeParams::default();
+    let mut rng = SimRng::from_seed_u64(11);
+    let a = random_polygon(&mut rng, &shape);
+    let b = random_polygon(&mut rng, &shape);
+    sim.add_particle(&a, vec2(-0.006, 0.0), 0.0, vec2(0.5, 0.02), 3.0, false).unwrap();
+    sim.add_particle(&b, vec2(0.006, 0.001), 0.7, vec2(-0.4, 0.0), -1.0, false).unwrap();
+    let momenta = |sim: &mut Simulation| {
+        let p = &sim.state().particles;
+        let (mut px, mut py, mut l) = (0.0, 0.0, 0.0);
+        for k in 0..2 {
+            let (q, v) = (p.gear[0][k], p.gear[1][k]);
+            let (vx, vy, w) = (v[0] / dt, v[1] / dt, v[2] / dt);
+            px += p.mass[k] * vx;
+            py += p.mass[k] * vy;
+            l += p.mass[k] * (q[0] * vy - q[1] * vx) + p.inertia[k] * w;
+        }
+        (px, py, l)
+    };
+    let before = momenta(&mut sim);
+    let mut touched = false;
+    for _ in 0..20_000 {
+        sim.step().unwrap();
+        touched |= sim.touching_pairs() > 0;
+    }
+    assert!(touched, "the particles never collided");
+    let after = momenta(&mut sim);
+    let p_scale = before.0.abs() + before.1.abs() + 1e-3;
+    assert!((after.0 - before.0).abs() < 1e-12 * p_scale, "px {} -> {}", before.0, after.0);
+    assert!((after.1 - before.1).abs() < 1e-12 * p_scale, "py {} -> {}", before.1, after.1);
+    // Gear's corrector conserves linear momentum exactly (the correction is linear in the
+    // force); angular momentum only to the integration error, which is tiny at this Δt.
+    assert!((after.2 - before.2).abs() < 1e-6 * before.2.abs().max(1e-6), "L {} -> {}", before.2, after.2);
+}
+
+/// Drops a square block flat onto a wide flat fixed slab from `height` (gap, m) and returns
+/// (the largest gap after the first bounce, the final kinetic energy).
+fn drop_block(gamma: f64, height: f64) -> (f64, f64) {
+    let dt = 1e-5;
+    let mut p = params(dt);
+    p.material.normal_damping = gamma;
+    let mut sim = sim_with_gravity(9.81, p, 1);
+    let side = 0.01;
+    sim.add_particle(&rectangle(0.2, 0.02), vec2(0.0, -0.01), 0.0, Vec2::zeros(), 0.0, true).unwrap();
+    sim.add_particle(&rectangle(side, side), vec2(0.0, side / 2.0 + height), 0.0, Vec2::zeros(), 0.0, false)
+        .unwrap();
+    let mut bounced = false;
+    let mut max_gap = 0.0f64;
+    for _ in 0..100_000 {
+        sim.step().unwrap();
+        let st = sim.state_view();
+        let gap = st.particles.gear[0][1][1] - side / 2.0;
+        let vy = st.particles.gear[1][1][1] / dt;
+        if sim.touching_pairs() > 0 && vy > 0.0 {
+            bounced = true;
+        }
+        if bounced && sim.touching_pairs() == 0 {
+            max_gap = max_gap.max(gap);
+        }
+    }
+    (max_gap, sim.kinetic_energy())
+}
+
+#[test]
+fn a_dropped_block_comes_to_rest_and_rebounds_less_with_more_damping() {
+    let h = 0.005;
+    let (gap_low, ke_low) = drop_block(0.05, h);
+    let (gap_mid, _) = drop_block(0.3, h);
+    let (gap_high, ke_high) = drop_block(0.75, h);
+    assert!(gap_low > gap_mid && gap_mid > gap_high, "rebounds {gap_low:e} {gap_mid:e} {gap_high:e}");
+    assert!(gap_low < h, "rebound higher than the drop: {gap_low} vs {h}");
+    assert!(gap_low > 0.2 * h, "weak damping should bounce high: {gap_low}");
+    // At rest after 1 s: kinetic energy far below the potential energy of the drop.
+    let e_drop = 0.5 * 0.0001 * 5000.0 * 9.81 * h;
+    assert!(ke_high < 1e-9 * e_drop && ke_low < 1e-6 * e_drop, "KE {ke_low:e} {ke_high:e}");
+}
+
+/// A square block resting on a fixed slab inclined by `angle_deg`; returns the block's
+/// velocity along the slope (down-slope positive) at times t1 and t2.
+fn block_on_incline(angle_deg: f64, t1: f64, t2: f64) -> (f64, f64) {
+    let dt = 1e-5;
+    let mut sim = sim_with_gravity(9.81, params(dt), 1);
+    let a = angle_deg.to_radians();
+    let (down, normal) = (vec2(-a.cos(), -a.sin()), vec2(-a.sin(), a.cos()));
+    let side = 0.01;
+    let slab = rotated(&rectangle(0.6, 0.02), a);
+    sim.add_particle(&slab, -normal * 0.01, 0.0, Vec2::zeros(), 0.0, true).unwrap();
+    // Start touching with the static overlap depth m g cosα · l /(Y·side) approximately.
+    let depth = 0.5 * 9.81 * a.cos() * 0.005 / (1e7 * side);
+    let centre = normal * (side / 2.0 - depth);
+    sim.add_particle(&rotated(&rectangle(side, side), a), centre, 0.0, Vec2::zeros(), 0.0, false).unwrap();
+    let mut out = (f64::NAN, f64::NAN);
+    let steps = (t2 / dt).round() as usize;
+    for k in 1..=steps {
+        sim.step().unwrap();
+        let v = sim.state_view().particles.gear[1][1];
+        let along = (v[0] * down.x + v[1] * down.y) / dt;
+        if k == (t1 / dt).round() as usize {
+            out.0 = along;
+        }
+        if k == steps {
+            out.1 = along;
+        }
+    }
+    out
+}
+
+#[test]
+fn a_block_on_a_gentle_incline_sticks() {
+    // tan 20° = 0.36 < μ = 0.54.
+    let (v1, v2) = block_on_incline(20.0, 0.2, 0.5);
+    assert!(v1.abs() < 1e-4 && v2.abs() < 1e-4, "block creeps: {v1:e} {v2:e} m/s");
+}
+
+#[test]
+fn a_block_on_a_steep_incline_slides_with_coulomb_acceleration() {
+    // tan 35° = 0.70 > μ: a = g (sin α − μ cos α).
+    let a = 35f64.to_radians();
+    let expected = 9.81 * (a.sin() - 0.54 * a.cos());
+    let (t1, t2) = (0.1, 0.3);
+    let (v1, v2) = block_on_incline(35.0, t1, t2);
+    let measured = (v2 - v1) / (t2 - t1);
+    assert!((measured - expected).abs() < 0.03 * expected, "a = {measured} vs {expected} m/s²");
+}
+
+/// A column of polygons dropped onto a rough floor, settled with the paper's damping.
+fn settled_column(n: usize, threads: usize, steps: usize) -> Simulation {
+    let dt = 1e-5;
+    let mut sim = sim_with_gravity(9.81, params(dt), threads);
+    let shape = ShapeParams::default();
+    let mut rng = SimRng::from_seed_u64(2024);
+    add_floor(&mut sim, &mut rng, &shape, 0.3).unwrap();
+    let d = shape.mean_diameter;
+    let per_row = 5;
+    for k in 0..n {
+        let poly = random_polygon(&mut rng, &shape);
+        let (col, row) = ((k % per_row) as f64, (k / per_row) as f64);
+        let pos = vec2((col - 2.0) * 1.35 * d + rng.uniform_in(-0.05, 0.05) * d, (row + 0.8) * 1.35 * d);
+        sim.add_particle(&poly, pos, rng.uniform_in(0.0, 6.28), Vec2::zeros(), 0.0, false).unwrap();
+    }
+    for k in 0..steps {
+        sim.step().unwrap();
+        if k % 1000 == 0 {
+            sim.remove_below(-0.05);
+        }
+    }
+    sim
+}
+
+#[test]
+fn a_settled_column_rests_and_the_floor_carries_its_weight() {
+    let mut sim = settled_column(50, 1, 150_000);
+    let p = sim.snapshot().particles;
+    let n_movable = p.fixed.iter().filter(|f| !**f).count();
+    assert!(n_movable >= 48, "{} particles fell off the floor", 50 - n_movable);
+    let n = n_movable as f64;
+    let mass_mean: f64 = (0..p.len()).filter(|&k| !p.fixed[k]).map(|k| p.mass[k]).sum::<f64>() / n;
+    // At rest: over the last 0.1 s no centre moves by more than 1e-5 m (0.15 % of d), and the kinetic energy
+    // per particle is within a few times SPEC's rest threshold 1e-7·m̄·g·d. (At this test's
+    // Δt = 1e-5 s, five times the paper's, weakly damped rocking of single polygons leaves a
+    // residual at about the threshold; see the engine notes.)
+    for _ in 0..10_000 {
+        sim.step().unwrap();
+    }
+    let snap = sim.snapshot();
+    let q = &snap.particles;
+    let moved = (0..q.len()).map(|k| (q.x[k] - p.x[k]).hypot(q.y[k] - p.y[k])).fold(0.0, f64::max);
+    assert!(moved < 1e-5, "a particle moved {moved:e} m in 0.1 s");
+    let ke = sim.kinetic_energy() / n;
+    assert!(ke < 5e-7 * mass_mean * 9.81 * 6.8e-3, "not at rest: {ke:e} J/m per particle");
+    let p = q;
+    let weight: f64 = (0..p.len()).filter(|&k| !p.fixed[k]).map(|k| p.mass[k] * 9.81).sum();
+    let fixed_ids: std::collections::BTreeSet<u32> =
+        (0..p.len()).filter(|&k| p.fixed[k]).map(|k| p.id[k]).collect();
+    // The floor reaction, averaged over 0.02 s to filter the contacts' residual vibration.
+    let samples = 2_000;
+    let mut reaction = 0.0;
+    for _ in 0..samples {
+        sim.step().unwrap();
+        let c = sim.snapshot().contacts;
+        for k in 0..c.len() {
+            if fixed_ids.contains(&c.i[k]) {
+                reaction += c.fy[k];
+            } else if fixed_ids.contains(&c.j[k]) {
+                reaction -= c.fy[k];
+            }
+        }
+    }
+    reaction /= samples as f64;
+    assert!((reaction - weight).abs() < 1e-3 * weight, "floor reaction {reaction} vs weight {weight}");
+}
+
+#[test]
+fn one_and_two_threads_give_bit_identical_states() {
+    let a = settled_column(120, 1, 6_000).into_state();
+    let b = settled_column(120, 2, 6_000).into_state();
+    let bits = |s: &SimState| -> Vec<u64> {
+        s.particles.gear.iter().flatten().flatten().map(|x| x.to_bits()).collect()
+    };
+    assert_eq!(bits(&a), bits(&b));
+    assert_eq!(a.contacts, b.contacts);
+    assert!(!a.contacts.is_empty());
+}
+
+#[test]
+fn an_unstable_time_step_is_refused_with_the_limit_named() {
+    let mut sim = sim_with_gravity(9.81, params(5e-4), 1);
+    let poly = random_polygon(&mut SimRng::from_seed_u64(1), &ShapeParams::default());
+    let err = sim.add_particle(&poly, vec2(0.0, 0.1), 0.0, Vec2::zeros(), 0.0, false).unwrap_err();
+    assert!(matches!(err, EngineError::UnstableTimeStep { .. }));
+    let msg = err.to_string();
+    assert!(msg.contains("dt = 5e-4") && msg.contains("limit"), "{msg}");
+}
+
+#[test]
+fn particles_below_the_floor_are_removed_and_counted() {
+    let mut sim = sim_with_gravity(9.81, params(1e-5), 1);
+    let poly = random_polygon(&mut SimRng::from_seed_u64(1), &ShapeParams::default());
+    sim.add_particle(&poly, vec2(0.0, 0.1), 0.0, Vec2::zeros(), 0.0, false).unwrap();
+    sim.add_particle(&poly, vec2(0.05, -0.2), 0.0, Vec2::zeros(), 0.0, false).unwrap();
+    assert_eq!(sim.remove_below(-0.1), 1);
+    let st = sim.state();
+    assert_eq!(st.removed, 1);
+    assert_eq!(st.particles.id, vec![0]);
+    sim.step().unwrap();
+}
+

@@ -1,0 +1,248 @@
+//! `study bench`: the engine's throughput on a dense, settled heap.
+//!
+//! The packing is built once per (N, seed) — polygons on rows of touching bounding circles in
+//! a heap shape, dropped and settled at a larger Δt with artificial drag — and cached as a
+//! serialised [`SimState`] so repeated runs start timing at once.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::engine::floor::add_floor;
+use crate::engine::{EngineError, EngineParams, Simulation, StageTimes};
+use crate::geometry::random_polygon;
+use crate::math::{vec2, Vec2};
+use crate::model::params::{ShapeParams, STANDARD_GRAVITY};
+use crate::model::rng::SimRng;
+use crate::model::state::SimState;
+
+/// Bump when the packing recipe changes, so stale caches are not reused.
+const PACKING_VERSION: u32 = 1;
+
+/// What to benchmark.
+#[derive(Debug, Clone)]
+pub struct BenchConfig {
+    pub particles: usize,
+    pub steps: u64,
+    pub threads: usize,
+    pub seed: u64,
+    /// Directory for cached packings; `None` disables the cache.
+    pub cache_dir: Option<PathBuf>,
+}
+
+/// The benchmark's result, printed as one JSON line.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct BenchReport {
+    pub particles: usize,
+    pub steps: u64,
+    pub threads: usize,
+    pub dt: f64,
+    pub seconds: f64,
+    pub particle_steps_per_second: f64,
+    /// Mean number of contacts per movable particle (2·contacts/N, floor contacts counted once).
+    pub contacts_per_particle: f64,
+    /// Candidate pairs in the Verlet list per movable particle.
+    pub pairs_per_particle: f64,
+    pub neighbor_rebuilds: u64,
+    /// Wall time per touching contact per step, ns.
+    pub ns_per_contact: f64,
+    /// Share of the step's wall time per stage.
+    pub stage_fraction: StageFractions,
+    /// Seconds spent building (or loading) the packing.
+    pub setup_seconds: f64,
+    pub packing_cached: bool,
+}
+
+/// Fractions of the step time per stage.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StageFractions {
+    pub predict: f64,
+    pub broad_phase: f64,
+    pub narrow_phase: f64,
+    pub accumulate: f64,
+    pub correct: f64,
+}
+
+impl From<&StageTimes> for StageFractions {
+    fn from(t: &StageTimes) -> Self {
+        let total = t.total().as_secs_f64().max(1e-300);
+        Self {
+            predict: t.predict.as_secs_f64() / total,
+            broad_phase: t.broad_phase.as_secs_f64() / total,
+            narrow_phase: t.narrow_phase.as_secs_f64() / total,
+            accumulate: t.accumulate.as_secs_f64() / total,
+            correct: t.correct.as_secs_f64() / total,
+        }
+    }
+}
+
+/// Runs the benchmark; `progress` receives human-readable lines.
+pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> anyhow::Result<BenchReport> {
+    let setup = Instant::now();
+    let cache = cfg.cache_dir.as_ref().map(|d| {
+        d.join(format!("packing-v{PACKING_VERSION}-n{}-seed{}.bin", cfg.particles, cfg.seed))
+    });
+    let (state, cached) = match cache.as_deref().and_then(load_cached) {
+        Some(state) => (state, true),
+        None => {
+            progress(&format!("building a settled heap of {} polygons (cached afterwards)", cfg.particles));
+            let state = build_settled_heap(cfg.particles, cfg.seed, cfg.threads, progress)?;
+            if let Some(path) = &cache {
+                store_cached(path, &state)?;
+            }
+            (state, false)
+        }
+    };
+    let setup_seconds = setup.elapsed().as_secs_f64();
+    let params = EngineParams::default();
+    let dt = params.integrator.dt;
+    let mut sim = Simulation::new(state, params, cfg.threads);
+    sim.set_dt(dt);
+    // One step outside the timing builds the neighbour list.
+    sim.step()?;
+    let rebuilds_before = sim.neighbour_rebuilds();
+    sim.times = StageTimes::default();
+    progress(&format!("timing {} steps at dt = {dt:e} s on {} thread(s)", cfg.steps, cfg.threads));
+    let start = Instant::now();
+    let mut contacts_seen = 0u64;
+    for _ in 0..cfg.steps {
+        sim.step()?;
+        contacts_seen += sim.touching_pairs() as u64;
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let movable = sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
+    let contacts = contacts_seen as f64 / cfg.steps.max(1) as f64;
+    Ok(BenchReport {
+        particles: movable,
+        steps: cfg.steps,
+        threads: cfg.threads,
+        dt,
+        seconds,
+        particle_steps_per_second: movable as f64 * cfg.steps as f64 / seconds,
+        contacts_per_particle: 2.0 * contacts / movable as f64,
+        pairs_per_particle: sim.candidate_pairs() as f64 / movable as f64,
+        neighbor_rebuilds: sim.neighbour_rebuilds() - rebuilds_before,
+        ns_per_contact: seconds * 1e9 / contacts_seen.max(1) as f64,
+        stage_fraction: StageFractions::from(&sim.times),
+        setup_seconds,
+        packing_cached: cached,
+    })
+}
+
+fn load_cached(path: &Path) -> Option<SimState> {
+    let bytes = std::fs::read(path).ok()?;
+    postcard::from_bytes(&bytes).ok()
+}
+
+fn store_cached(path: &Path, state: &SimState) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, postcard::to_allocvec(state)?)?;
+    std::fs::rename(tmp, path)?;
+    Ok(())
+}
+
+/// Builds a heap of `n` polygons on the floor and settles it: rows of touching bounding
+/// circles inside a 20° heap outline, dropped under gravity with drag at Δt = 1.5e-5 s until
+/// the mean kinetic energy per particle is below 1e-7·m̄·g·d for 0.02 s (at most 1 s).
+pub fn build_settled_heap(
+    n: usize,
+    seed: u64,
+    threads: usize,
+    progress: &mut dyn FnMut(&str),
+) -> Result<SimState, EngineError> {
+    let shape = ShapeParams::default();
+    let d = shape.mean_diameter;
+    let mut rng = SimRng::from_seed_u64(seed);
+    let polygons: Vec<Vec<Vec2>> = (0..n).map(|_| random_polygon(&mut rng, &shape)).collect();
+    let radii: Vec<f64> = polygons
+        .iter()
+        .map(|p| p.iter().map(|v| v.norm()).fold(0.0, f64::max))
+        .collect();
+    let slope = 20f64.to_radians().tan();
+    // Half-width of the base row so that the heap holds n polygons: area of a triangle of
+    // half-width X and height X·slope is X²·slope, at a packing of about 0.65 circle-lattice.
+    let circle_area = std::f64::consts::PI * (0.55 * d).powi(2);
+    let mut half_width = (n as f64 * circle_area / (0.80 * slope)).sqrt();
+    let positions = loop {
+        if let Some(p) = place_in_heap(&radii, half_width, slope) {
+            break p;
+        }
+        half_width *= 1.05;
+    };
+    let floor_width = 2.0 * half_width + 10.0 * d;
+    let mut params = EngineParams::default();
+    params.integrator.dt = 1.5e-5;
+    params.drag_rate = 20.0;
+    let mut state = SimState { gravity: STANDARD_GRAVITY, ..Default::default() };
+    state.gear_dt = params.integrator.dt;
+    let mut sim = Simulation::new(state, params, threads);
+    add_floor(&mut sim, &mut rng, &shape, floor_width)?;
+    for (poly, pos) in polygons.iter().zip(&positions) {
+        let angle = rng.uniform_in(0.0, std::f64::consts::TAU);
+        let rotated: Vec<Vec2> = poly
+            .iter()
+            .map(|v| crate::math::rotate(*v, angle.cos(), angle.sin()))
+            .collect();
+        sim.add_particle(&rotated, *pos, 0.0, Vec2::zeros(), 0.0, false)?;
+    }
+    let mass_mean: f64 = sim.state_view().particles.mass.iter().zip(&sim.state_view().particles.fixed)
+        .filter(|(_, f)| !**f).map(|(m, _)| *m).sum::<f64>() / n as f64;
+    let threshold = 1e-7 * mass_mean * STANDARD_GRAVITY * d;
+    let dt = sim.params().integrator.dt;
+    let (hold_steps, max_steps) = ((0.02 / dt) as u64, (1.0 / dt) as u64);
+    let mut calm = 0;
+    for step in 0..max_steps {
+        sim.step()?;
+        if step % 200 == 0 {
+            let ke = sim.kinetic_energy() / n as f64;
+            if step % 4000 == 0 {
+                progress(&format!(
+                    "  settling: t = {:.3} s, mean kinetic energy {:.3e} J/m (threshold {:.3e})",
+                    sim.state_view().time,
+                    ke,
+                    threshold
+                ));
+            }
+            calm = if ke < threshold { calm + 200 } else { 0 };
+            if calm >= hold_steps {
+                break;
+            }
+        }
+    }
+    Ok(sim.into_state())
+}
+
+/// Centres for polygons with bounding radii `radii`, row by row from the floor up, bounding
+/// circles touching, inside |x| ≤ half_width − y/slope. `None` if they do not fit.
+fn place_in_heap(radii: &[f64], half_width: f64, slope: f64) -> Option<Vec<Vec2>> {
+    let mut out = Vec::with_capacity(radii.len());
+    let mut k = 0;
+    let mut y_row = 0.0;
+    let mut prev_row_max = 0.0;
+    while k < radii.len() {
+        let row_max = radii[k..].iter().take(64).cloned().fold(0.0, f64::max);
+        y_row += prev_row_max + row_max + 1e-4;
+        let half = half_width - y_row / slope;
+        if half < 2.0 * row_max {
+            return None;
+        }
+        let mut x = -half;
+        let row_start = out.len();
+        while k < radii.len() && x + 2.0 * radii[k] <= half {
+            out.push(vec2(x + radii[k], y_row));
+            x += 2.0 * radii[k] + 1e-4;
+            k += 1;
+        }
+        // Centre the row.
+        let shift = 0.5 * (half - x);
+        for p in &mut out[row_start..] {
+            p.x += shift;
+        }
+        prev_row_max = row_max;
+    }
+    Some(out)
+}

@@ -1,0 +1,147 @@
+//! Particles as flat per-particle arrays (structure of arrays), including the Gear
+//! predictor–corrector's scaled derivatives, and the per-contact history.
+
+use serde::{Deserialize, Serialize};
+
+/// Number of scaled derivatives the fifth-order Gear method keeps per coordinate (r0…r5).
+pub const GEAR_ORDER: usize = 6;
+
+/// Generalised coordinates of one particle: x (m), y (m), φ (rad).
+pub type Coords = [f64; 3];
+
+/// All particles, structure of arrays indexed by row. Row order is id order: ids increase
+/// with insertion and removal keeps the order, so sorting by row sorts by id.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Particles {
+    /// Persistent id, strictly increasing with row.
+    pub id: Vec<u32>,
+    /// Immovable floor particle.
+    pub fixed: Vec<bool>,
+    /// Polygon area in m².
+    pub area: Vec<f64>,
+    /// Mass ρ·A in kg (per unit depth); a fixed particle's polygon mass (not used in dynamics).
+    pub mass: Vec<f64>,
+    /// Moment of inertia about the centre of mass, kg·m².
+    pub inertia: Vec<f64>,
+    /// 1/mass, 0 for fixed particles.
+    pub inv_mass: Vec<f64>,
+    /// 1/inertia, 0 for fixed particles.
+    pub inv_inertia: Vec<f64>,
+    /// Bounding radius about the centre of mass, m.
+    pub radius: Vec<f64>,
+    /// Start of each particle's body-frame vertices in `local_vertices`; length n + 1.
+    pub vertex_offsets: Vec<u32>,
+    /// Body-frame vertices (centroid at the origin, CCW), m.
+    pub local_vertices: Vec<[f64; 2]>,
+    /// Gear scaled derivatives: `gear[k][row]` = Δt^k/k! · d^k(x, y, φ)/dt^k, for the step
+    /// `gear_dt` they were scaled with.
+    pub gear: [Vec<Coords>; GEAR_ORDER],
+}
+
+impl Particles {
+    /// Number of particles.
+    pub fn len(&self) -> usize {
+        self.id.len()
+    }
+
+    /// True when there are none.
+    pub fn is_empty(&self) -> bool {
+        self.id.is_empty()
+    }
+
+    /// Body-frame vertices of row k.
+    pub fn local_vertices_of(&self, k: usize) -> &[[f64; 2]] {
+        &self.local_vertices[self.vertex_offsets[k] as usize..self.vertex_offsets[k + 1] as usize]
+    }
+
+    /// Appends a particle at rest. The caller keeps ids increasing.
+    #[allow(clippy::too_many_arguments)]
+    pub fn push(
+        &mut self,
+        id: u32,
+        fixed: bool,
+        area: f64,
+        mass: f64,
+        inertia: f64,
+        local_vertices: &[[f64; 2]],
+        position: Coords,
+        velocity_scaled: Coords,
+    ) {
+        debug_assert!(self.id.last().is_none_or(|&last| last < id), "ids must increase");
+        if self.vertex_offsets.is_empty() {
+            self.vertex_offsets.push(0);
+        }
+        self.id.push(id);
+        self.fixed.push(fixed);
+        self.area.push(area);
+        self.mass.push(mass);
+        self.inertia.push(inertia);
+        self.inv_mass.push(if fixed { 0.0 } else { 1.0 / mass });
+        self.inv_inertia.push(if fixed { 0.0 } else { 1.0 / inertia });
+        let radius = local_vertices.iter().map(|v| v[0].hypot(v[1])).fold(0.0, f64::max);
+        self.radius.push(radius);
+        self.local_vertices.extend_from_slice(local_vertices);
+        self.vertex_offsets.push(self.local_vertices.len() as u32);
+        self.gear[0].push(position);
+        self.gear[1].push(velocity_scaled);
+        for k in 2..GEAR_ORDER {
+            self.gear[k].push([0.0; 3]);
+        }
+    }
+
+    /// Removes the rows for which `remove[row]` is true, keeping the order of the rest.
+    pub fn retain_rows(&mut self, remove: &[bool]) {
+        retain_by_mask(&mut self.id, remove);
+        retain_by_mask(&mut self.fixed, remove);
+        for column in [
+            &mut self.area,
+            &mut self.mass,
+            &mut self.inertia,
+            &mut self.inv_mass,
+            &mut self.inv_inertia,
+            &mut self.radius,
+        ] {
+            retain_by_mask(column, remove);
+        }
+        for g in self.gear.iter_mut() {
+            retain_by_mask(g, remove);
+        }
+        let mut offsets = vec![0u32];
+        let mut verts = Vec::with_capacity(self.local_vertices.len());
+        for (row, &gone) in remove.iter().enumerate() {
+            if !gone {
+                let (a, b) = (self.vertex_offsets[row] as usize, self.vertex_offsets[row + 1] as usize);
+                verts.extend_from_slice(&self.local_vertices[a..b]);
+                offsets.push(verts.len() as u32);
+            }
+        }
+        self.vertex_offsets = offsets;
+        self.local_vertices = verts;
+    }
+}
+
+fn retain_by_mask<T>(v: &mut Vec<T>, remove: &[bool]) {
+    let mut row = 0;
+    v.retain(|_| {
+        let keep = !remove[row];
+        row += 1;
+        keep
+    });
+}
+
+/// History of one open contact, keyed by the ids of its pair (i < j).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ContactMemory {
+    /// `(id_i << 32) | id_j`, the sort key.
+    pub key: u64,
+    /// Overlap area at the previous step, m² (for the normal damping's ΔA).
+    pub area: f64,
+    /// Cundall–Strack tangential spring force F∥* along t = ẑ×n, N/m.
+    pub spring: f64,
+}
+
+/// Sort key of a contact between particles with ids a < b.
+#[inline(always)]
+pub fn pair_key(id_a: u32, id_b: u32) -> u64 {
+    ((id_a as u64) << 32) | id_b as u64
+}
