@@ -1,0 +1,101 @@
+//! Parameters of a job's protocol (SPEC §5–6): pouring, rest detection, gravity relaxation.
+//! Lengths given "in mean diameters" scale with `ShapeParams::mean_diameter`.
+
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+/// How particles are poured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ProtocolKind {
+    /// Point source above the pile axis ("wedge sequence").
+    PointSource,
+    /// Line source raining over the whole floor ("layered sequence").
+    LineSource,
+}
+
+/// Pouring (SPEC §5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct PourParams {
+    /// Floor width in m; `null` picks the protocol's default (point source: wide enough that
+    /// nothing falls off; line source: the width whose triangular heap holds the target).
+    pub floor_width: Option<f64>,
+    /// Insertion attempts per second of simulated time (1/s).
+    pub insertion_rate: f64,
+    /// Drop height above the local surface, in mean diameters (SPEC default 2).
+    pub drop_height: f64,
+    /// Initial downward speed of an inserted particle, m/s.
+    pub initial_speed: f64,
+    /// Width of the point source, in mean diameters (SPEC default 1).
+    pub source_width: f64,
+    /// Particles whose centre falls this many mean diameters below the floor top are removed.
+    pub removal_depth: f64,
+    /// Longest simulated pouring time in s before the job fails.
+    pub max_time: f64,
+}
+
+impl Default for PourParams {
+    fn default() -> Self {
+        Self {
+            floor_width: None,
+            insertion_rate: 100.0,
+            drop_height: 2.0,
+            initial_speed: 0.5,
+            source_width: 4.0,
+            removal_depth: 2.0,
+            max_time: 600.0,
+        }
+    }
+}
+
+/// Rest detection (SPEC §5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct RestParams {
+    /// Static when the mean kinetic energy per particle is below this factor × m̄·g·d.
+    pub kinetic_energy_factor: f64,
+    /// ... for this long without interruption, s.
+    pub hold_time: f64,
+    /// Longest simulated time one relaxation to rest may take, s, before the job fails.
+    pub max_time: f64,
+}
+
+impl Default for RestParams {
+    fn default() -> Self {
+        Self { kinetic_energy_factor: 1e-7, hold_time: 0.05, max_time: 30.0 }
+    }
+}
+
+/// One relaxation target: the post state reached from the pre state by a gravity ramp.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct GravityTarget {
+    /// Name of the recorded state (a folder name: letters, digits, `_`, `-`).
+    pub name: String,
+    /// Target gravity as a factor of the construction gravity (paper: 0.9).
+    #[serde(default)]
+    pub factor: Option<f64>,
+    /// Target gravity in m/s² (gravity study: 5 and 20). Give exactly one of factor, gravity.
+    #[serde(default)]
+    pub gravity: Option<f64>,
+}
+
+/// Gravity relaxation (SPEC §6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct RelaxationParams {
+    /// Duration of the linear gravity ramp, s.
+    pub ramp_time: f64,
+    /// Targets, each started from the pre state.
+    pub targets: Vec<GravityTarget>,
+}
+
+impl Default for RelaxationParams {
+    fn default() -> Self {
+        Self {
+            ramp_time: 0.5,
+            targets: vec![GravityTarget { name: "post".into(), factor: Some(0.9), gravity: None }],
+        }
+    }
+}
