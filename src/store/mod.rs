@@ -33,7 +33,7 @@ pub mod table;
 use std::path::PathBuf;
 
 pub use atomic::{remove_stale_temporaries, write_atomic, write_atomic_with, TempFile};
-pub use checkpoint::{CheckpointStore, LoadedCheckpoint, Which};
+pub use checkpoint::{CheckpointDefect, CheckpointStore, LoadedCheckpoint, Which};
 pub use schema::{contacts_schema, particles_schema, SCHEMA_VERSION};
 pub use state::{read_state, write_state, StateMeta, CONTACTS_FILE, PARTICLES_FILE};
 pub use table::{read_table, read_table_checked, write_batches_atomic, write_table_atomic, Table};

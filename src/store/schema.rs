@@ -84,7 +84,7 @@ impl ColumnSpec {
 /// sandpile column, including other modules' tables.
 pub fn field(name: &str, data_type: DataType, unit: &str, description: &str) -> Field {
     Field::new(name, data_type, false)
-        .with_metadata([(UNIT_KEY, unit), (DESCRIPTION_KEY, description)].into())
+        .with_metadata([(UNIT_KEY, unit), (DESCRIPTION_KEY, description)])
 }
 
 /// The item field of every list column: `item`, Float64, non-nullable.
