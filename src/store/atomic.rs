@@ -36,15 +36,12 @@ impl TempFile {
     /// Creates (exclusively) a new temporary in the directory of `target`.
     pub fn new_for(target: &Path) -> Result<Self> {
         let dir = parent_dir(target);
-        let name = target.file_name().ok_or_else(|| {
-            StoreError::inconsistent(target, "target path has no file name")
-        })?;
+        let name = target
+            .file_name()
+            .ok_or_else(|| StoreError::inconsistent(target, "target path has no file name"))?;
         let n = TEMP_COUNTER.fetch_add(1, Ordering::Relaxed);
-        let temp_name = format!(
-            ".{}{TEMP_MARKER}{}-{n}",
-            name.to_string_lossy(),
-            std::process::id()
-        );
+        let temp_name =
+            format!(".{}{TEMP_MARKER}{}-{n}", name.to_string_lossy(), std::process::id());
         let path = dir.join(temp_name);
         let file = OpenOptions::new()
             .write(true)

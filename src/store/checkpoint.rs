@@ -214,7 +214,11 @@ impl CheckpointStore {
         let (latest, previous) = (self.latest_path(), self.previous_path());
         let latest_defect = match read_checkpoint(&latest) {
             Ok(payload) => {
-                return Ok(Some(LoadedCheckpoint { payload, which: Which::Latest, warnings: vec![] }))
+                return Ok(Some(LoadedCheckpoint {
+                    payload,
+                    which: Which::Latest,
+                    warnings: vec![],
+                }))
             }
             Err(defect) => defect,
         };
@@ -225,9 +229,15 @@ impl CheckpointStore {
                     latest.display(),
                     previous.display()
                 );
-                Ok(Some(LoadedCheckpoint { payload, which: Which::Previous, warnings: vec![warning] }))
+                Ok(Some(LoadedCheckpoint {
+                    payload,
+                    which: Which::Previous,
+                    warnings: vec![warning],
+                }))
             }
-            Err(CheckpointDefect::Missing) if latest_defect == CheckpointDefect::Missing => Ok(None),
+            Err(CheckpointDefect::Missing) if latest_defect == CheckpointDefect::Missing => {
+                Ok(None)
+            }
             Err(previous_defect) => Err(StoreError::NoUsableCheckpoint {
                 dir: self.dir.clone(),
                 latest: format!("{}: {latest_defect}", latest.display()),
@@ -277,4 +287,33 @@ fn read_checkpoint(path: &Path) -> Result<Vec<u8>, CheckpointDefect> {
     decode(&bytes)?;
     bytes.drain(..HEADER_LEN);
     Ok(bytes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn store_decode_names_every_defect() {
+        let good = encode(b"payload");
+        assert_eq!(decode(&good).unwrap(), b"payload");
+        assert_eq!(decode(&good[..10]), Err(CheckpointDefect::ShortHeader(10)));
+        let mut bad = good.clone();
+        bad[0] = b'X';
+        assert!(matches!(decode(&bad), Err(CheckpointDefect::BadMagic(_))));
+        let mut bad = good.clone();
+        bad[8] = 2;
+        assert_eq!(decode(&bad), Err(CheckpointDefect::UnsupportedVersion(2)));
+        assert_eq!(
+            decode(&good[..good.len() - 1]),
+            Err(CheckpointDefect::LengthMismatch { declared: 7, actual: 30 })
+        );
+        let mut bad = good.clone();
+        bad[HEADER_LEN] ^= 1;
+        assert!(matches!(decode(&bad), Err(CheckpointDefect::CrcMismatch { .. })));
+        // A length field near u64::MAX must not overflow.
+        let mut bad = good;
+        bad[12..20].copy_from_slice(&u64::MAX.to_le_bytes());
+        assert!(matches!(decode(&bad), Err(CheckpointDefect::LengthMismatch { .. })));
+    }
 }

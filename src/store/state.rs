@@ -105,9 +105,8 @@ impl StateMeta {
 
     /// Parses the provenance of a file (`path` names it in errors).
     fn from_metadata(path: &Path, map: &BTreeMap<String, String>) -> Result<Self> {
-        let get = |key: &str| {
-            map.get(key).ok_or_else(|| StoreError::metadata(path, key, "missing"))
-        };
+        let get =
+            |key: &str| map.get(key).ok_or_else(|| StoreError::metadata(path, key, "missing"));
         let version = get(keys::SCHEMA_VERSION)?;
         let version: u32 = version.parse().map_err(|_| {
             StoreError::metadata(path, keys::SCHEMA_VERSION, format!("not an integer: {version:?}"))
@@ -220,17 +219,30 @@ pub fn read_state(dir: &Path) -> Result<(StateSnapshot, StateMeta)> {
                 ),
             ))
         }
-        None => return Err(StoreError::metadata(&contacts_path, keys::PARTICLES_BLAKE3, "missing")),
+        None => {
+            return Err(StoreError::metadata(&contacts_path, keys::PARTICLES_BLAKE3, "missing"))
+        }
     }
 
     let meta = StateMeta::from_metadata(&particles_path, &particles.metadata)?;
-    let contacts_meta = StateMeta::from_metadata(&contacts_path, &contacts.metadata)?;
-    if contacts_meta != meta
-        || contacts.metadata.get(keys::SCHEMA_VERSION) != particles.metadata.get(keys::SCHEMA_VERSION)
-    {
-        return Err(StoreError::inconsistent(
+    let provenance = |map: &BTreeMap<String, String>| {
+        let mut map = map.clone();
+        map.remove(keys::TABLE);
+        map.remove(keys::PARTICLES_BLAKE3);
+        map
+    };
+    let (ours, theirs) = (provenance(&particles.metadata), provenance(&contacts.metadata));
+    if ours != theirs {
+        let key = ours
+            .iter()
+            .find(|(k, v)| theirs.get(*k) != Some(*v))
+            .or_else(|| theirs.iter().find(|(k, _)| !ours.contains_key(*k)))
+            .map(|(k, _)| k.clone())
+            .unwrap_or_default();
+        return Err(StoreError::metadata(
             &contacts_path,
-            format!("provenance metadata differs from {}", particles_path.display()),
+            key,
+            format!("differs from {}", particles_path.display()),
         ));
     }
 
@@ -246,7 +258,9 @@ pub fn read_state(dir: &Path) -> Result<(StateSnapshot, StateMeta)> {
 fn check_table_key(path: &Path, metadata: &BTreeMap<String, String>, want: &str) -> Result<()> {
     match metadata.get(keys::TABLE) {
         Some(t) if t == want => Ok(()),
-        Some(t) => Err(StoreError::metadata(path, keys::TABLE, format!("is {t:?}, expected {want:?}"))),
+        Some(t) => {
+            Err(StoreError::metadata(path, keys::TABLE, format!("is {t:?}, expected {want:?}")))
+        }
         None => Err(StoreError::metadata(path, keys::TABLE, "missing")),
     }
 }
@@ -325,7 +339,8 @@ fn particles_batch(path: &Path, p: &ParticleTable) -> Result<RecordBatch> {
         list(&p.vertices_x)?,
         list(&p.vertices_y)?,
     ];
-    RecordBatch::try_new(schema::particles_schema(), columns).map_err(|e| StoreError::arrow(path, e))
+    RecordBatch::try_new(schema::particles_schema(), columns)
+        .map_err(|e| StoreError::arrow(path, e))
 }
 
 /// Validates `vertex_offsets` (n + 1 entries from 0, non-decreasing, ending at `total`; an
@@ -346,13 +361,17 @@ fn list_offsets(path: &Path, n: usize, offsets: &[u32], total: usize) -> Result<
         return bad("vertex_offsets must start at 0 and not decrease".into());
     }
     if offsets[n] as usize != total {
-        return bad(format!("vertex_offsets ends at {}, but there are {total} vertices", offsets[n]));
+        return bad(format!(
+            "vertex_offsets ends at {}, but there are {total} vertices",
+            offsets[n]
+        ));
     }
-    let converted: Vec<i32> = offsets
-        .iter()
-        .map(|&o| i32::try_from(o))
-        .collect::<Result<_, _>>()
-        .map_err(|_| StoreError::inconsistent(path, "more than i32::MAX vertices"))?;
+    let converted: Vec<i32> =
+        offsets
+            .iter()
+            .map(|&o| i32::try_from(o))
+            .collect::<Result<_, _>>()
+            .map_err(|_| StoreError::inconsistent(path, "more than i32::MAX vertices"))?;
     Ok(OffsetBuffer::new(converted.into()))
 }
 
@@ -402,10 +421,9 @@ fn contacts_batch(path: &Path, c: &ContactTable) -> Result<RecordBatch> {
 
 /// A column of a checked batch by name.
 fn column<'a>(path: &Path, batch: &'a RecordBatch, name: &str) -> Result<&'a ArrayRef> {
-    batch.column_by_name(name).ok_or_else(|| StoreError::MissingColumn {
-        path: PathBuf::from(path),
-        column: name.into(),
-    })
+    batch
+        .column_by_name(name)
+        .ok_or_else(|| StoreError::MissingColumn { path: PathBuf::from(path), column: name.into() })
 }
 
 fn type_error(path: &Path, name: &str, expected: &str, array: &dyn Array) -> StoreError {
@@ -459,7 +477,9 @@ fn read_list_f64(path: &Path, batch: &RecordBatch, name: &str) -> Result<(Vec<u3
         .iter()
         .map(|&o| u32::try_from(o - first))
         .collect::<Result<Vec<u32>, _>>()
-        .map_err(|_| StoreError::inconsistent(path, format!("column `{name}`: bad list offsets")))?;
+        .map_err(|_| {
+            StoreError::inconsistent(path, format!("column `{name}`: bad list offsets"))
+        })?;
     let flat = values.values().get(first as usize..last as usize).ok_or_else(|| {
         StoreError::inconsistent(path, format!("column `{name}`: list offsets out of range"))
     })?;
@@ -510,4 +530,40 @@ fn contacts_from_batch(path: &Path, batch: &RecordBatch) -> Result<ContactTable>
         fy: read_f64(path, batch, "fy")?,
         mu_eff: read_f64(path, batch, "mu_eff")?,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn store_format_exact_round_trips_and_refuses_nan() {
+        let dir = Path::new("d");
+        for x in [0.1 + 0.2, -0.0, 5e-324, 1e-7, 1e16, f64::MAX, f64::NEG_INFINITY, 9.81] {
+            let text = format_exact(dir, "k", x).unwrap();
+            assert_eq!(text.parse::<f64>().unwrap().to_bits(), x.to_bits(), "{text}");
+        }
+        assert_eq!(format_exact(dir, "k", 2.5e-6).unwrap(), "2.5e-6");
+        assert!(format_exact(dir, "k", f64::NAN).is_err());
+    }
+
+    #[test]
+    fn store_reserved_extra_keys_are_refused() {
+        let mut meta = StateMeta::default();
+        meta.extra.insert(keys::TIME.into(), "1".into());
+        let err = meta.to_metadata(Path::new("d")).unwrap_err();
+        assert!(err.to_string().contains("sandpile.time"), "{err}");
+    }
+
+    #[test]
+    fn store_newer_schema_version_is_refused() {
+        let mut map = StateMeta::default().to_metadata(Path::new("d")).unwrap();
+        assert!(StateMeta::from_metadata(Path::new("f"), &map).is_ok());
+        map.insert(keys::SCHEMA_VERSION.into(), (SCHEMA_VERSION + 1).to_string());
+        let err = StateMeta::from_metadata(Path::new("f"), &map).unwrap_err();
+        assert!(err.to_string().contains("newer"), "{err}");
+        map.remove(keys::SCHEMA_VERSION);
+        let err = StateMeta::from_metadata(Path::new("f"), &map).unwrap_err();
+        assert!(err.to_string().contains("missing"), "{err}");
+    }
 }

@@ -114,12 +114,8 @@ fn random_snapshot(seed: u64, n: usize) -> StateSnapshot {
 }
 
 fn meta_for(snap: &StateSnapshot) -> StateMeta {
-    let mut meta = StateMeta::for_snapshot(
-        "post",
-        snap,
-        r#"{"seed":42,"dt":2e-6,"mu":0.54}"#,
-        "0.1.0+test",
-    );
+    let mut meta =
+        StateMeta::for_snapshot("post", snap, r#"{"seed":42,"dt":2e-6,"mu":0.54}"#, "0.1.0+test");
     meta.extra.insert("sandpile.job_id".into(), "job-0001".into());
     meta.extra.insert("note".into(), "ünïcödé, \"quotes\" and\nnewlines".into());
     meta
@@ -666,7 +662,10 @@ fn store_checkpoint_round_trip_keeps_two_generations() {
     assert_eq!(store.load().unwrap(), None);
     store.save(&payload(1, 1000)).unwrap();
     let loaded = store.load().unwrap().unwrap();
-    assert_eq!((loaded.which, loaded.payload, loaded.warnings), (Which::Latest, payload(1, 1000), vec![]));
+    assert_eq!(
+        (loaded.which, loaded.payload, loaded.warnings),
+        (Which::Latest, payload(1, 1000), vec![])
+    );
     store.save(&payload(2, 1200)).unwrap();
     let loaded = store.load().unwrap().unwrap();
     assert_eq!((loaded.which, loaded.payload), (Which::Latest, payload(2, 1200)));
@@ -759,7 +758,11 @@ fn store_kill_between_renames_leaves_previous_loadable() {
     fs::write(store.dir().join(".checkpoint.bin.tmp-999-0"), b"SANDCKPT half").unwrap();
     let loaded = store.load().unwrap().unwrap();
     assert_eq!((loaded.which, &loaded.payload), (Which::Previous, &payload(2, 1200)));
-    assert!(loaded.warnings[0].contains("checkpoint.bin: file is missing"), "{:?}", loaded.warnings);
+    assert!(
+        loaded.warnings[0].contains("checkpoint.bin: file is missing"),
+        "{:?}",
+        loaded.warnings
+    );
 
     // The next save publishes a new latest and keeps that previous generation.
     store.save(&payload(3, 10)).unwrap();
