@@ -244,7 +244,7 @@ impl Simulation {
         if !fixed {
             self.check_time_step(mass)?;
         }
-        self.sync_memory();
+        self.detach_memory();
         let dt = self.state.gear_dt;
         let verts: Vec<[f64; 2]> =
             local.iter().map(|v| [v.x - props.centroid.x, v.y - props.centroid.y]).collect();
@@ -266,7 +266,6 @@ impl Simulation {
             let last = self.state.particles.len() - 1;
             self.state.particles.gear[2][last] = [0.0, 0.5 * dt * dt * -self.state.gravity, 0.0];
         }
-        self.scratch.list.invalidate();
         Ok(id)
     }
 
@@ -297,13 +296,12 @@ impl Simulation {
         }
         let gone: std::collections::BTreeSet<u32> =
             (0..p.len()).filter(|&k| remove[k]).map(|k| p.id[k]).collect();
-        self.sync_memory();
+        self.detach_memory();
         self.state.contacts.retain(|c| {
             !gone.contains(&((c.key >> 32) as u32)) && !gone.contains(&(c.key as u32))
         });
         self.state.particles.retain_rows(&remove);
         self.state.removed += count as u64;
-        self.scratch.list.invalidate();
         count
     }
 
@@ -408,7 +406,8 @@ impl Simulation {
         Ok(())
     }
 
-    /// Writes the live per-pair history into `state.contacts` (sorted by id pair).
+    /// Copies the live per-pair history into `state.contacts` (sorted by id pair); the slots
+    /// stay authoritative while the neighbour list lives.
     fn sync_memory(&mut self) {
         if !self.memory_live {
             return;
@@ -425,7 +424,16 @@ impl Simulation {
                 });
             }
         }
+    }
+
+    /// Writes the history into the state and detaches it from the neighbour list, before
+    /// particles are added or removed (row indices change).
+    fn detach_memory(&mut self) {
+        self.sync_memory();
         self.memory_live = false;
+        self.scratch.list.invalidate();
+        // The last step's contact outcomes refer to old rows: forget them.
+        self.scratch.outcome.clear();
     }
 
     fn rebuild_neighbours(&mut self) {

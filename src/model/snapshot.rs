@@ -79,13 +79,13 @@ pub struct ContactTable {
     pub overlap_area: Vec<f64>,
     /// Characteristic length l = |r_i||r_j|/(|r_i| + |r_j|) in m.
     pub char_length: Vec<f64>,
-    /// Normal force on j along n in N/m (elastic plus damping, ≥ 0).
+    /// Normal force on j along n in N (per unit depth; elastic plus damping, ≥ 0).
     pub fn_total: Vec<f64>,
-    /// Elastic part Y·A/l of the normal force in N/m.
+    /// Elastic part Y·A/l of the normal force in N.
     pub fn_elastic: Vec<f64>,
-    /// Tangential force on j along t in N/m (signed).
+    /// Tangential force on j along t in N (signed).
     pub ft: Vec<f64>,
-    /// Total force on j by i in N/m.
+    /// Total force on j by i in N.
     pub fx: Vec<f64>,
     pub fy: Vec<f64>,
     /// Mobilisation |ft| / `fn_elastic`, in [0, μ].

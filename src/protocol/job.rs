@@ -1,0 +1,467 @@
+//! The job runner: pour → settle → record "pre" → for each gravity target: ramp → relax →
+//! record; with checkpoints at phase boundaries and at a wall-time interval.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use serde::{Deserialize, Serialize};
+
+use super::pour::{attempt_insertion, attempt_interval, default_floor_width, PourState};
+use super::repose::{angle_of_repose, AngleOfRepose};
+use super::JobSpec;
+use crate::engine::floor::add_floor;
+use crate::engine::{EngineError, EngineParams, Simulation, StageTimes};
+use crate::model::rng::{RngState, SimRng};
+use crate::model::snapshot::StateSnapshot;
+use crate::model::state::SimState;
+use crate::store::CheckpointStore;
+
+/// Version of the checkpoint payload layout.
+const CHECKPOINT_VERSION: u32 = 1;
+/// Steps between checks of the rest criterion, the cancel flag and the checkpoint clock.
+const CHECK_EVERY: u64 = 100;
+/// Steps between removals of particles that fell off the floor.
+const REMOVE_EVERY: u64 = 1000;
+/// Steps between progress reports.
+const REPORT_EVERY: u64 = 5000;
+
+/// Receives each recorded state as soon as it is complete.
+pub trait StateSink {
+    fn record(&mut self, state: &RecordedState) -> anyhow::Result<()>;
+}
+
+/// A recorded state with what the job measured on it.
+#[derive(Debug, Clone)]
+pub struct RecordedState {
+    /// "pre", or the relaxation target's name.
+    pub name: String,
+    pub snapshot: StateSnapshot,
+    pub angle: AngleOfRepose,
+    /// Height of the floor top, m (the RVE grid's origin).
+    pub floor_top: f64,
+    /// Particles removed so far because they fell off the floor.
+    pub removed: u64,
+}
+
+/// What a job is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    Pouring,
+    Settling,
+    Ramping,
+    Relaxing,
+    Done,
+}
+
+impl std::fmt::Display for Phase {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Phase::Pouring => "pouring",
+            Phase::Settling => "settling",
+            Phase::Ramping => "ramping",
+            Phase::Relaxing => "relaxing",
+            Phase::Done => "done",
+        })
+    }
+}
+
+/// A progress report.
+#[derive(Debug, Clone)]
+pub struct Progress {
+    pub phase: Phase,
+    /// Relaxation target while ramping or relaxing.
+    pub target_name: Option<String>,
+    /// Simulated time, s.
+    pub time: f64,
+    /// Movable particles present.
+    pub particles: usize,
+    pub target_particles: u32,
+    pub steps: u64,
+}
+
+/// How the caller drives a job.
+pub struct JobControl<'a> {
+    /// Force-loop threads.
+    pub threads: usize,
+    /// Where checkpoints are read from (resume) and written; `None` disables them.
+    pub checkpoints: Option<&'a CheckpointStore>,
+    /// Wall time between checkpoints.
+    pub checkpoint_interval: Duration,
+    /// When set, the job writes a checkpoint and returns [`JobError::Cancelled`].
+    pub cancel: &'a AtomicBool,
+    pub progress: &'a mut dyn FnMut(&Progress),
+    pub sink: &'a mut dyn StateSink,
+    /// Tests only: stop with [`JobError::Aborted`] at this step without a checkpoint, as a
+    /// SIGKILL would.
+    pub abort_at_step: Option<u64>,
+}
+
+/// Summary of a finished job.
+#[derive(Debug, Clone)]
+pub struct JobOutput {
+    /// Simulated time of the checkpoint the job resumed from, if it did.
+    pub resumed_from: Option<f64>,
+    pub warnings: Vec<String>,
+    /// Wall time per engine stage in this process.
+    pub stage_times: StageTimes,
+    /// Steps taken in this process.
+    pub steps: u64,
+    pub wall_seconds: f64,
+}
+
+/// Why a job did not finish.
+#[derive(Debug, thiserror::Error)]
+pub enum JobError {
+    #[error(transparent)]
+    Engine(#[from] EngineError),
+    #[error("{phase} did not finish within its limit of {limit} s of simulated time")]
+    Timeout { phase: String, limit: f64 },
+    #[error("cancelled at t = {time} s; a checkpoint was written, run again to resume")]
+    Cancelled { time: f64 },
+    #[error("aborted by the test hook")]
+    Aborted,
+    #[error("invalid job: {0}")]
+    Invalid(String),
+    #[error(transparent)]
+    Io(#[from] anyhow::Error),
+}
+
+/// Where the protocol is, saved in checkpoints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+enum Stage {
+    Pouring(PourState),
+    Settling { since_step: u64, calm_steps: u64 },
+    Relaxing { target: usize, since_step: u64, calm_steps: u64 },
+    Done,
+}
+
+/// The complete checkpoint payload.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct Checkpoint {
+    version: u32,
+    /// The job's spec as JSON: a checkpoint of other parameters is refused.
+    spec_json: String,
+    floor_width: f64,
+    stage: Stage,
+    sim: SimState,
+    rng: RngState,
+    /// The static pre state every relaxation starts from, once reached.
+    pre: Option<SimState>,
+}
+
+/// Runs (or resumes) a job to the end.
+pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobError> {
+    let wall = Instant::now();
+    let spec_json = serde_json::to_string(spec).map_err(anyhow::Error::from)?;
+    let params = EngineParams {
+        material: spec.material.clone(),
+        integrator: spec.integrator.clone(),
+        drag_rate: 0.0,
+    };
+    let mut warnings = Vec::new();
+    check_time_step(spec, &mut warnings)?;
+
+    let resumed = match ctl.checkpoints {
+        Some(store) => match store.load() {
+            Ok(Some(loaded)) => {
+                warnings.extend(loaded.warnings);
+                match postcard::from_bytes::<Checkpoint>(&loaded.payload) {
+                    Ok(c) if c.version == CHECKPOINT_VERSION && c.spec_json == spec_json => Some(c),
+                    Ok(_) => {
+                        return Err(JobError::Invalid(format!(
+                            "the checkpoint in {} was written for other parameters or by another \
+                             version; remove it (or the job directory) to start afresh",
+                            store.dir().display()
+                        )))
+                    }
+                    Err(e) => {
+                        warnings.push(format!("checkpoint unreadable ({e}); restarting the job"));
+                        None
+                    }
+                }
+            }
+            Ok(None) => None,
+            Err(e) => {
+                warnings.push(format!("{e}; restarting the job from the beginning"));
+                None
+            }
+        },
+        None => None,
+    };
+    let resumed_from = resumed.as_ref().map(|c| c.sim.time);
+    let mut run = match resumed {
+        Some(c) => Runner {
+            sim: Simulation::new(c.sim, params.clone(), ctl.threads),
+            rng: SimRng::from_state(&c.rng),
+            stage: c.stage,
+            pre: c.pre,
+            floor_width: c.floor_width,
+            params,
+            spec,
+            spec_json,
+        },
+        None => {
+            let state = SimState { gravity: spec.gravity, ..Default::default() };
+            let mut sim = Simulation::new(state, params.clone(), ctl.threads);
+            let mut rng = SimRng::from_seed_u64(spec.seed);
+            let floor_width = spec.pour.floor_width.unwrap_or_else(|| default_floor_width(spec));
+            add_floor(&mut sim, &mut rng, &spec.shapes, floor_width)?;
+            Runner {
+                sim,
+                rng,
+                stage: Stage::Pouring(PourState::default()),
+                pre: None,
+                floor_width,
+                params,
+                spec,
+                spec_json,
+            }
+        }
+    };
+    let steps_before = run.sim.state_view().steps;
+    run.drive(ctl)?;
+    warnings.extend(run.sim.warnings.iter().cloned());
+    Ok(JobOutput {
+        resumed_from,
+        warnings,
+        stage_times: run.sim.times,
+        steps: run.sim.state_view().steps - steps_before,
+        wall_seconds: wall.elapsed().as_secs_f64(),
+    })
+}
+
+/// Fails early when Δt is unstable for the smallest particle the shape distribution can make
+/// (a regular polygon with the fewest corners in the smallest circle, less 25 % for jitter).
+fn check_time_step(spec: &JobSpec, warnings: &mut Vec<String>) -> Result<(), JobError> {
+    let s = &spec.shapes;
+    let r = 0.5 * (1.0 - s.polydispersity) * s.mean_diameter;
+    let n = s.min_corners as f64;
+    let area = 0.75 * 0.5 * n * r * r * (std::f64::consts::TAU / n).sin();
+    let mass = spec.material.density * area;
+    let period = std::f64::consts::TAU * (mass / (2.0 * spec.material.youngs_modulus)).sqrt();
+    let dt = spec.integrator.dt;
+    if dt > period / 10.0 {
+        return Err(EngineError::UnstableTimeStep { dt, limit: period / 10.0, warn: period / 20.0, mass }
+            .into());
+    }
+    if dt > period / 20.0 {
+        warnings.push(format!(
+            "time step {dt:e} s exceeds T_min/20 = {:e} s for the smallest particles",
+            period / 20.0
+        ));
+    }
+    Ok(())
+}
+
+struct Runner<'s> {
+    sim: Simulation,
+    rng: SimRng,
+    stage: Stage,
+    pre: Option<SimState>,
+    floor_width: f64,
+    params: EngineParams,
+    spec: &'s JobSpec,
+    spec_json: String,
+}
+
+impl Runner<'_> {
+    fn movable(&self) -> usize {
+        self.sim.state_view().particles.fixed.iter().filter(|f| !**f).count()
+    }
+
+    fn checkpoint(&mut self, ctl: &JobControl<'_>) -> Result<(), JobError> {
+        let Some(store) = ctl.checkpoints else { return Ok(()) };
+        let payload = Checkpoint {
+            version: CHECKPOINT_VERSION,
+            spec_json: self.spec_json.clone(),
+            floor_width: self.floor_width,
+            stage: self.stage.clone(),
+            sim: self.sim.state().clone(),
+            rng: self.rng.state(),
+            pre: self.pre.clone(),
+        };
+        let bytes = postcard::to_allocvec(&payload).map_err(anyhow::Error::from)?;
+        store.save(&bytes).map_err(anyhow::Error::from)?;
+        Ok(())
+    }
+
+    /// The rest threshold on the mean kinetic energy per particle at gravity `g`, J/m.
+    fn rest_threshold(&self, g: f64) -> f64 {
+        let p = &self.sim.state_view().particles;
+        let (sum, n) = (0..p.len())
+            .filter(|&k| !p.fixed[k])
+            .fold((0.0, 0usize), |(s, n), k| (s + p.mass[k], n + 1));
+        self.spec.rest.kinetic_energy_factor * (sum / n.max(1) as f64) * g * self.spec.shapes.mean_diameter
+    }
+
+    fn record(&mut self, name: &str, ctl: &mut JobControl<'_>) -> Result<(), JobError> {
+        let snapshot = self.sim.snapshot();
+        let floor_top = self.sim.state_view().floor_top;
+        let angle = angle_of_repose(&snapshot.particles, floor_top, self.spec.shapes.mean_diameter);
+        let state = RecordedState {
+            name: name.to_string(),
+            snapshot,
+            angle,
+            floor_top,
+            removed: self.sim.state_view().removed,
+        };
+        ctl.sink.record(&state)?;
+        Ok(())
+    }
+
+    fn report(&self, ctl: &mut JobControl<'_>, phase: Phase, target: Option<usize>) {
+        let st = self.sim.state_view();
+        (ctl.progress)(&Progress {
+            phase,
+            target_name: target.map(|t| self.spec.relaxation.targets[t].name.clone()),
+            time: st.time,
+            particles: self.movable(),
+            target_particles: self.spec.particles,
+            steps: st.steps,
+        });
+    }
+
+    fn target_gravity(&self, t: usize) -> f64 {
+        let target = &self.spec.relaxation.targets[t];
+        match (target.gravity, target.factor) {
+            (Some(g), _) => g,
+            (None, Some(f)) => f * self.spec.gravity,
+            (None, None) => self.spec.gravity,
+        }
+    }
+
+    fn drive(&mut self, mut ctl: JobControl<'_>) -> Result<(), JobError> {
+        let spec = self.spec;
+        let dt = spec.integrator.dt;
+        let interval = attempt_interval(spec);
+        let removal_level = -spec.pour.removal_depth * spec.shapes.mean_diameter;
+        let hold_steps = (spec.rest.hold_time / dt).round() as u64;
+        let rest_limit_steps = (spec.rest.max_time / dt).round() as u64;
+        let ramp_steps = ((spec.relaxation.ramp_time / dt).round() as u64).max(1);
+        let mut last_checkpoint = Instant::now();
+        self.checkpoint(&ctl)?;
+        loop {
+            let step = self.sim.state_view().steps;
+            // Between steps: the protocol's hooks, in a fixed order.
+            let (phase, target) = match &mut self.stage {
+                Stage::Pouring(pour) => {
+                    if step % interval == 0 {
+                        let present = self.sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
+                        if present >= spec.particles as usize {
+                            self.stage = Stage::Settling { since_step: step, calm_steps: 0 };
+                            self.checkpoint(&ctl)?;
+                            last_checkpoint = Instant::now();
+                            self.report(&mut ctl, Phase::Settling, None);
+                            continue;
+                        }
+                        attempt_insertion(&mut self.sim, &mut self.rng, spec, self.floor_width, pour)?;
+                    }
+                    if step as f64 * dt > spec.pour.max_time {
+                        return Err(JobError::Timeout { phase: "pouring".into(), limit: spec.pour.max_time });
+                    }
+                    (Phase::Pouring, None)
+                }
+                Stage::Settling { since_step, calm_steps } => {
+                    let (since, calm) = (*since_step, *calm_steps);
+                    if step % CHECK_EVERY == 0 && step > since {
+                        let calm = self.update_calm(calm, spec.gravity);
+                        if calm >= hold_steps {
+                            self.record("pre", &mut ctl)?;
+                            self.pre = Some(self.sim.state().clone());
+                            self.start_relaxation(0, step);
+                            self.checkpoint(&ctl)?;
+                            last_checkpoint = Instant::now();
+                            continue;
+                        }
+                        if step - since > rest_limit_steps {
+                            return Err(JobError::Timeout { phase: "settling to the pre state".into(), limit: spec.rest.max_time });
+                        }
+                        self.stage = Stage::Settling { since_step: since, calm_steps: calm };
+                    }
+                    (Phase::Settling, None)
+                }
+                Stage::Relaxing { target, since_step, calm_steps } => {
+                    let (t, since, calm) = (*target, *since_step, *calm_steps);
+                    let g0 = spec.gravity;
+                    let g1 = self.target_gravity(t);
+                    let elapsed = step - since;
+                    if elapsed <= ramp_steps {
+                        let g = g0 + (g1 - g0) * (elapsed as f64 / ramp_steps as f64);
+                        self.sim.set_gravity(g);
+                        (Phase::Ramping, Some(t))
+                    } else {
+                        if step % CHECK_EVERY == 0 {
+                            let calm = self.update_calm(calm, g1);
+                            if calm >= hold_steps {
+                                let name = spec.relaxation.targets[t].name.clone();
+                                self.record(&name, &mut ctl)?;
+                                if t + 1 < spec.relaxation.targets.len() {
+                                    let pre = self.pre.clone().expect("pre state recorded");
+                                    let pre_step = pre.steps;
+                                    self.sim = Simulation::new(pre, self.params.clone(), ctl.threads);
+                                    self.start_relaxation(t + 1, pre_step);
+                                } else {
+                                    self.stage = Stage::Done;
+                                }
+                                self.checkpoint(&ctl)?;
+                                last_checkpoint = Instant::now();
+                                continue;
+                            }
+                            if elapsed - ramp_steps > rest_limit_steps {
+                                return Err(JobError::Timeout {
+                                    phase: format!("relaxing to '{}'", spec.relaxation.targets[t].name),
+                                    limit: spec.rest.max_time,
+                                });
+                            }
+                            self.stage = Stage::Relaxing { target: t, since_step: since, calm_steps: calm };
+                        }
+                        (Phase::Relaxing, Some(t))
+                    }
+                }
+                Stage::Done => {
+                    self.report(&mut ctl, Phase::Done, None);
+                    if let Some(store) = ctl.checkpoints {
+                        store.clear().map_err(anyhow::Error::from)?;
+                    }
+                    return Ok(());
+                }
+            };
+            if ctl.abort_at_step == Some(step) {
+                return Err(JobError::Aborted);
+            }
+            if step % CHECK_EVERY == 0 {
+                if ctl.cancel.load(Ordering::Relaxed) {
+                    self.checkpoint(&ctl)?;
+                    return Err(JobError::Cancelled { time: self.sim.state_view().time });
+                }
+                if last_checkpoint.elapsed() >= ctl.checkpoint_interval {
+                    self.checkpoint(&ctl)?;
+                    last_checkpoint = Instant::now();
+                }
+            }
+            if step % REPORT_EVERY == 0 {
+                self.report(&mut ctl, phase, target);
+            }
+            if step % REMOVE_EVERY == 0 {
+                self.sim.remove_below(removal_level);
+            }
+            self.sim.step()?;
+        }
+    }
+
+    /// Updates the count of consecutive calm steps (checked every [`CHECK_EVERY`] steps).
+    fn update_calm(&self, calm: u64, g: f64) -> u64 {
+        let n = self.movable().max(1) as f64;
+        if self.sim.kinetic_energy() / n < self.rest_threshold(g) {
+            calm + CHECK_EVERY
+        } else {
+            0
+        }
+    }
+
+    fn start_relaxation(&mut self, target: usize, since_step: u64) {
+        self.sim.set_gravity(self.spec.gravity);
+        self.stage = Stage::Relaxing { target, since_step, calm_steps: 0 };
+    }
+}

@@ -1,0 +1,90 @@
+//! Angle of repose from the surface profile (SPEC §5).
+
+use serde::{Deserialize, Serialize};
+
+use crate::model::snapshot::ParticleTable;
+
+/// Base angles of the two flanks and their mean, in degrees.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AngleOfRepose {
+    pub left_deg: f64,
+    pub right_deg: f64,
+    pub mean_deg: f64,
+}
+
+/// Measures the angle of repose of the pile of movable particles in `p` resting on a floor at
+/// `floor_top` (m). The surface profile is the highest vertex in each column of width
+/// `column` (m); straight lines are fitted (least squares) to the left and the right flank
+/// (columns left and right of the highest column), using only surface points between 10 % and
+/// 80 % of the pile height (the top 20 % and the bottom 10 % are excluded). NaN for a flank
+/// with fewer than three points.
+pub fn angle_of_repose(p: &ParticleTable, floor_top: f64, column: f64) -> AngleOfRepose {
+    let mut columns: std::collections::BTreeMap<i64, f64> = Default::default();
+    for k in 0..p.len() {
+        if p.fixed[k] {
+            continue;
+        }
+        for v in p.vertices(k) {
+            let c = (v.x / column).floor() as i64;
+            let h = columns.entry(c).or_insert(f64::MIN);
+            *h = h.max(v.y - floor_top);
+        }
+    }
+    let Some((&peak_col, &height)) =
+        columns.iter().max_by(|a, b| a.1.partial_cmp(b.1).unwrap_or(std::cmp::Ordering::Equal))
+    else {
+        return AngleOfRepose { left_deg: f64::NAN, right_deg: f64::NAN, mean_deg: f64::NAN };
+    };
+    let band = |h: f64| h >= 0.1 * height && h <= 0.8 * height;
+    let fit = |points: Vec<(f64, f64)>| -> f64 {
+        if points.len() < 3 {
+            return f64::NAN;
+        }
+        let n = points.len() as f64;
+        let (mx, my) = points.iter().fold((0.0, 0.0), |(a, b), p| (a + p.0 / n, b + p.1 / n));
+        let (sxy, sxx) = points
+            .iter()
+            .fold((0.0, 0.0), |(a, b), p| (a + (p.0 - mx) * (p.1 - my), b + (p.0 - mx).powi(2)));
+        (sxy / sxx).abs().atan().to_degrees()
+    };
+    let centre = |c: i64| (c as f64 + 0.5) * column;
+    let left: Vec<(f64, f64)> =
+        columns.range(..peak_col).filter(|(_, h)| band(**h)).map(|(c, h)| (centre(*c), *h)).collect();
+    let right: Vec<(f64, f64)> = columns
+        .range(peak_col + 1..)
+        .filter(|(_, h)| band(**h))
+        .map(|(c, h)| (centre(*c), *h))
+        .collect();
+    let (l, r) = (fit(left), fit(right));
+    AngleOfRepose { left_deg: l, right_deg: r, mean_deg: 0.5 * (l + r) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A pile of unit squares stacked into a staircase with a known slope.
+    #[test]
+    fn a_staircase_heap_gives_its_slope() {
+        let mut p = ParticleTable { vertex_offsets: vec![0], ..Default::default() };
+        let slope = 30f64.to_radians().tan();
+        let w = 0.01;
+        for col in -40i32..40 {
+            let x = (col as f64 + 0.5) * w;
+            let h = (0.4 - x.abs()) * slope;
+            if h <= 0.0 {
+                continue;
+            }
+            p.id.push(p.id.len() as u32);
+            p.fixed.push(false);
+            for (vx, vy) in [(x - w / 2.0, 0.0), (x + w / 2.0, 0.0), (x, h)] {
+                p.vertices_x.push(vx);
+                p.vertices_y.push(vy);
+            }
+            p.vertex_offsets.push(p.vertices_x.len() as u32);
+        }
+        let a = angle_of_repose(&p, 0.0, w);
+        assert!((a.left_deg - 30.0).abs() < 0.5, "{a:?}");
+        assert!((a.right_deg - 30.0).abs() < 0.5, "{a:?}");
+    }
+}
