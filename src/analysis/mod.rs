@@ -194,6 +194,14 @@ mod tests {
     }
 
     #[test]
+    fn params_have_a_json_schema() {
+        let schema = serde_json::to_string(&schemars::schema_for!(AnalysisParams)).unwrap();
+        for name in ["box_side_diameters", "include_floor_contacts", "box_centres", "derivative"] {
+            assert!(schema.contains(name), "{name} missing from {schema}");
+        }
+    }
+
+    #[test]
     fn params_validation() {
         let ok = AnalysisParams::default();
         let g = ok.grid(0.01, 0.002);

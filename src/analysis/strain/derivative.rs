@@ -24,7 +24,7 @@
 //! flagged `singular`. `n_used` is the box's own particle count.
 
 use super::cundall::means;
-use super::{finite_or_singular, rcond_symmetric, BoxStrain, Increment, StrainFlag};
+use super::{finite_or_singular, well_conditioned, BoxStrain, Increment, StrainFlag};
 use crate::analysis::BoxIndex;
 use crate::math::Vec2;
 use nalgebra::Matrix2;
@@ -99,7 +99,7 @@ pub(crate) fn strain(inc: &Increment<'_>) -> Vec<BoxStrain> {
             let (du1, du2) = (ax.1 - bx.1, ay.1 - by.1);
             let d = Matrix2::new(dx1.x, dx1.y, dx2.x, dx2.y);
             let u = Matrix2::new(du1.x, du1.y, du2.x, du2.y);
-            if !(rcond_symmetric(&(d.transpose() * d)) >= inc.params.rcond_min) {
+            if !well_conditioned(&(d.transpose() * d), inc.params.rcond_min) {
                 return BoxStrain::flagged(n, StrainFlag::Singular);
             }
             match d.try_inverse() {

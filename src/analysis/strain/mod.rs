@@ -321,7 +321,7 @@ impl NormalEquations {
         if self.count < min_samples as usize {
             return BoxStrain::flagged(self.count, StrainFlag::TooFew);
         }
-        if !(rcond_symmetric(&self.lhs) >= rcond_min) {
+        if !well_conditioned(&self.lhs, rcond_min) {
             return BoxStrain::flagged(self.count, StrainFlag::Singular);
         }
         match self.lhs.try_inverse() {
@@ -338,6 +338,11 @@ pub(crate) fn finite_or_singular(n_used: usize, m: &Matrix2<f64>) -> BoxStrain {
     } else {
         BoxStrain::flagged(n_used, StrainFlag::Singular)
     }
+}
+
+/// True when rcond(m) ≥ `rcond_min` (false for non-finite m).
+pub(crate) fn well_conditioned(m: &Matrix2<f64>, rcond_min: f64) -> bool {
+    rcond_symmetric(m) >= rcond_min
 }
 
 /// Reciprocal condition number λ_min/λ_max of a symmetric positive semi-definite 2×2 matrix;
