@@ -72,7 +72,8 @@ pub(crate) fn strain(inc: &Increment<'_>) -> Vec<BoxStrain> {
             }
             let at = |dx: i32, dy: i32| BoxIndex { ix: b.ix + dx, iy: b.iy + dy };
             let own = Some((x, u));
-            let (stencil, h) = match scheme {
+            // Stencil (+x end, −x end, +y end, −y end) and its span in strides.
+            let (stencil, span) = match scheme {
                 DerivativeScheme::Forward => {
                     ([mean_of(at(1, 0)), own, mean_of(at(0, 1)), own], 1.0)
                 }
@@ -92,10 +93,12 @@ pub(crate) fn strain(inc: &Increment<'_>) -> Vec<BoxStrain> {
             let (dx1, dx2) = match spacing {
                 DerivativeSpacing::BoxMeans => (ax.0 - bx.0, ay.0 - by.0),
                 DerivativeSpacing::BoxCentres => {
-                    let h = h * inc.grid.stride;
+                    let h = span * inc.grid.stride;
                     (Vec2::new(h, 0.0), Vec2::new(0.0, h))
                 }
             };
+            // Row k of D is a position difference, row k of U the matching displacement
+            // difference: U = D·Gᵀ.
             let (du1, du2) = (ax.1 - bx.1, ay.1 - by.1);
             let d = Matrix2::new(dx1.x, dx1.y, dx2.x, dx2.y);
             let u = Matrix2::new(du1.x, du1.y, du2.x, du2.y);
