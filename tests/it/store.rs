@@ -424,7 +424,7 @@ fn store_provenance_is_in_schema_and_file_metadata() {
         for (key, value) in want.iter().chain([&("sandpile.table", table.to_string())]) {
             assert_eq!(kv.get(*key), Some(value), "{file}: file key-value metadata {key}");
             assert_eq!(
-                embedded.metadata().get(*key),
+                embedded.metadata().get(key),
                 Some(value),
                 "{file}: Arrow schema metadata {key}"
             );
