@@ -15,7 +15,7 @@ pub struct AngleOfRepose {
 /// Measures the angle of repose of the pile of movable particles in `p` resting on a floor at
 /// `floor_top` (m). The surface profile is the highest vertex in each column of width
 /// `column` (m); straight lines are fitted (least squares) to the left and the right flank
-/// (columns left and right of the highest column), using only surface points between 10 % and
+/// (contiguous columns left and right of the highest column, down to 10 % of the height), using only surface points between 10 % and
 /// 80 % of the pile height (the top 20 % and the bottom 10 % are excluded). NaN for a flank
 /// with fewer than three points.
 pub fn angle_of_repose(p: &ParticleTable, floor_top: f64, column: f64) -> AngleOfRepose {
@@ -47,14 +47,23 @@ pub fn angle_of_repose(p: &ParticleTable, floor_top: f64, column: f64) -> AngleO
             .fold((0.0, 0.0), |(a, b), p| (a + (p.0 - mx) * (p.1 - my), b + (p.0 - mx).powi(2)));
         (sxy / sxx).abs().atan().to_degrees()
     };
-    let centre = |c: i64| (c as f64 + 0.5) * column;
-    let left: Vec<(f64, f64)> =
-        columns.range(..peak_col).filter(|(_, h)| band(**h)).map(|(c, h)| (centre(*c), *h)).collect();
-    let right: Vec<(f64, f64)> = columns
-        .range(peak_col + 1..)
-        .filter(|(_, h)| band(**h))
-        .map(|(c, h)| (centre(*c), *h))
-        .collect();
+    // Walk from the peak outwards over contiguous columns until the surface drops below 10 %
+    // of the height, so that stray particles beside the pile do not count as its flank.
+    let flank = |step: i64| -> Vec<(f64, f64)> {
+        let mut points = Vec::new();
+        let mut c = peak_col + step;
+        while let Some(&h) = columns.get(&c) {
+            if h < 0.1 * height {
+                break;
+            }
+            if band(h) {
+                points.push(((c as f64 + 0.5) * column, h));
+            }
+            c += step;
+        }
+        points
+    };
+    let (left, right) = (flank(-1), flank(1));
     let (l, r) = (fit(left), fit(right));
     AngleOfRepose { left_deg: l, right_deg: r, mean_deg: 0.5 * (l + r) }
 }

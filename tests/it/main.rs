@@ -2,4 +2,5 @@
 mod analysis;
 mod engine;
 mod geometry;
+mod protocol;
 mod store;
