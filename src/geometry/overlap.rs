@@ -50,8 +50,9 @@ use crate::math::{cross, Vec2};
 
 /// Vertex capacity of the clipping buffers. The intersection of two convex polygons has at
 /// most n + m ≤ 2·`MAX_VERTICES` corners; the rest is head-room for round-off on nearly
-/// collinear vertices.
+/// collinear vertices. At most 64: provenance is kept in a `u64` bit mask.
 const CAP: usize = 3 * MAX_VERTICES;
+const _: () = assert!(CAP <= 64 && MAX_VERTICES <= 32);
 
 /// Relative round-off threshold on the overlap area: twice the area below
 /// `AREA_TOL·L·(L + |o|)` counts as zero, with L the overlap's extent and |o| the magnitude of
@@ -116,51 +117,40 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
     // edges that can cut the result (those with an end strictly inside).
     let pa = a[ia];
     let ea = a[next(ia, n)] - pa;
-    let mut db = [0.0; MAX_VERTICES];
-    let mut db_max = f64::NEG_INFINITY;
-    for (d, v) in db.iter_mut().zip(b) {
-        *d = cross(ea, v - pa);
-        db_max = db_max.max(*d);
+    let mut b_inside: u32 = 0; // bit k: corner k of B strictly inside
+    for (k, v) in b.iter().enumerate() {
+        b_inside |= u32::from(cross(ea, v - pa) > 0.0) << k;
     }
-    if db_max <= 0.0 || db_max.is_nan() {
+    if b_inside == 0 {
         return Overlap::Separate;
     }
+    // bit j: edge j (corner j → corner j+1) has an end strictly inside
+    let mut cutting = b_inside | (b_inside >> 1) | ((b_inside & 1) << (m - 1));
 
     // A's corners against the line of B's facing edge: separation test and first clip.
     let pb = b[jb];
     let eb = b[next(jb, m)] - pb;
-    let mut d = [0.0; CAP];
-    let mut da_max = f64::NEG_INFINITY;
-    for (dk, v) in d.iter_mut().zip(a) {
-        *dk = cross(eb, v - pb);
-        da_max = da_max.max(*dk);
-    }
-    if da_max <= 0.0 || da_max.is_nan() {
+    if !a.iter().any(|v| cross(eb, v - pb) > 0.0) {
         return Overlap::Separate;
     }
-
-    let mut ring1 = Ring::new();
-    let mut ring2 = Ring::new();
-    clip(a, &ALL_ON_A[..n], &d[..n], &mut ring1);
+    let mut ring1 = [ORIGIN; CAP];
+    let mut ring2 = [ORIGIN; CAP];
+    let (mut len, mut on_a) = clip(a, (1 << n) - 1, pb, eb, &mut ring1);
     let mut src = &mut ring1;
     let mut dst = &mut ring2;
 
-    let mut j = jb;
-    for _ in 1..m {
-        j = next(j, m);
-        let j1 = next(j, m);
-        if !(db[j] > 0.0 || db[j1] > 0.0) {
-            continue; // this edge of B lies outside A's facing half-plane: it cannot cut
-        }
+    cutting &= !(1 << jb);
+    while cutting != 0 {
+        let j = cutting.trailing_zeros() as usize;
+        cutting &= cutting - 1;
         let p = b[j];
-        let e = b[j1] - p;
-        let len = src.len;
+        let e = b[next(j, m)] - p;
         let mut d_min = f64::INFINITY;
         let mut d_max = f64::NEG_INFINITY;
-        for (dk, v) in d[..len].iter_mut().zip(&src.pts[..len]) {
-            *dk = cross(e, v - p);
-            d_min = d_min.min(*dk);
-            d_max = d_max.max(*dk);
+        for v in &src[..len] {
+            let d = cross(e, v - p);
+            d_min = d_min.min(d);
+            d_max = d_max.max(d);
         }
         if d_min >= 0.0 {
             continue; // nothing outside this edge
@@ -168,38 +158,13 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
         if d_max <= 0.0 || d_max.is_nan() {
             return Overlap::Separate;
         }
-        clip(&src.pts[..len], &src.on_a[..len], &d[..len], dst);
+        (len, on_a) = clip(&src[..len], on_a, p, e, dst);
         std::mem::swap(&mut src, &mut dst);
     }
-    finish(src)
+    finish(&src[..len], on_a)
 }
 
-/// Provenance of the original edges of A: all on ∂A.
-const ALL_ON_A: [bool; MAX_VERTICES] = [true; MAX_VERTICES];
-
-/// A polygon under clipping. `on_a[k]` says whether the edge arriving at vertex k (from vertex
-/// k − 1, cyclically) lies on the boundary of A; otherwise it lies on a line of B.
-struct Ring {
-    pts: [Vec2; CAP],
-    on_a: [bool; CAP],
-    len: usize,
-}
-
-impl Ring {
-    #[inline(always)]
-    fn new() -> Self {
-        Self { pts: [Vec2::zeros(); CAP], on_a: [false; CAP], len: 0 }
-    }
-
-    #[inline(always)]
-    fn push(&mut self, p: Vec2, on_a: bool) {
-        if self.len < CAP {
-            self.pts[self.len] = p;
-            self.on_a[self.len] = on_a;
-            self.len += 1;
-        }
-    }
-}
+const ORIGIN: Vec2 = Vec2::new(0.0, 0.0);
 
 #[inline(always)]
 fn next(i: usize, n: usize) -> usize {
@@ -212,81 +177,94 @@ fn next(i: usize, n: usize) -> usize {
 
 #[inline(always)]
 fn mean(v: &[Vec2]) -> Vec2 {
-    v.iter().fold(Vec2::zeros(), |s, p| s + p) / v.len() as f64
+    v.iter().fold(ORIGIN, |s, p| s + p) / v.len() as f64
 }
 
 /// Index j of the edge v[j] → v[j+1] whose outward unit normal has the largest component along
-/// `dir` (ties and NaN: the first).
+/// `dir`: one of the two edges at the support vertex in direction `dir`.
 #[inline(always)]
 fn facing_edge(v: &[Vec2], dir: Vec2) -> usize {
     let n = v.len();
-    let mut best = 0;
-    let mut best_score = f64::NEG_INFINITY;
-    let mut prev = v[n - 1];
-    for (k, &w) in v.iter().enumerate() {
-        // Edge prev → w is edge k − 1; its outward normal is (e.y, −e.x) for a CCW polygon.
-        let e = w - prev;
-        let s = cross(dir, e);
-        // sign-preserving square of the normalised projection, no square root needed
-        let score = s * s.abs() / e.norm_squared();
-        if score > best_score {
-            best_score = score;
-            best = k;
+    let mut k = 0;
+    let mut best = v[0].dot(&dir);
+    for (i, w) in v.iter().enumerate().skip(1) {
+        let s = w.dot(&dir);
+        if s > best {
+            best = s;
+            k = i;
         }
-        prev = w;
     }
-    if best == 0 {
-        n - 1
+    let before = if k == 0 { n - 1 } else { k - 1 };
+    let after = next(k, n);
+    // Outward normal of a counter-clockwise edge e is (e.y, −e.x); its component along dir is
+    // dir × e. Compare s0/|e0| with s1/|e1| without a square root or a division.
+    let e0 = v[k] - v[before];
+    let e1 = v[after] - v[k];
+    let s0 = cross(dir, e0);
+    let s1 = cross(dir, e1);
+    if s0 * s0.abs() * e1.norm_squared() > s1 * s1.abs() * e0.norm_squared() {
+        before
     } else {
-        best - 1
+        k
     }
 }
 
-/// One Sutherland–Hodgman step: keeps the part of `src` where `d ≥ 0` (inside the clip line),
-/// `d[k]` being vertex k's signed distance (scaled) from that line. New edges along the line
-/// are marked as not on ∂A.
+/// One Sutherland–Hodgman step: writes to `dst` the part of `src` on the inner (left) side of
+/// the directed line through `p` along `e` (a vertex exactly on the line counts as inside).
+/// Bit k of `src_on_a` says whether the edge arriving at src[k] lies on ∂A; returns the new
+/// length and the same mask for `dst`, where new edges along the line are not on ∂A.
 #[inline(always)]
-fn clip(src: &[Vec2], src_on_a: &[bool], d: &[f64], dst: &mut Ring) {
-    dst.len = 0;
+fn clip(src: &[Vec2], src_on_a: u64, p: Vec2, e: Vec2, dst: &mut [Vec2; CAP]) -> (usize, u64) {
+    let mut len = 0;
+    let mut on_a = 0u64;
+    let mut push = |v: Vec2, edge_on_a: bool| {
+        if len < CAP {
+            dst[len] = v;
+            on_a |= u64::from(edge_on_a) << len;
+            len += 1;
+        }
+    };
     let n = src.len();
     let mut u = src[n - 1];
-    let mut du = d[n - 1];
-    for ((&w, &dw), &on_a) in src.iter().zip(d).zip(src_on_a) {
+    let mut du = cross(e, u - p);
+    for (k, &w) in src.iter().enumerate() {
+        let dw = cross(e, w - p);
+        let edge_on_a = (src_on_a >> k) & 1 == 1;
         if du >= 0.0 {
             if dw >= 0.0 {
-                dst.push(w, on_a);
+                push(w, edge_on_a);
             } else if du > 0.0 {
                 // leaving: the edge u → w is cut; the part before the cut keeps its provenance
-                dst.push(u + (w - u) * (du / (du - dw)), on_a);
+                push(u + (w - u) * (du / (du - dw)), edge_on_a);
             }
             // du == 0 and dw < 0: leaving exactly at u, which is already kept
         } else if dw > 0.0 {
             // entering: the new edge along the clip line arrives at the cut point
-            dst.push(u + (w - u) * (du / (du - dw)), false);
-            dst.push(w, on_a);
+            push(u + (w - u) * (du / (du - dw)), false);
+            push(w, edge_on_a);
         } else if dw == 0.0 {
             // entering exactly at w
-            dst.push(w, false);
+            push(w, false);
         }
         u = w;
         du = dw;
     }
+    (len, on_a)
 }
 
-/// Area, centroid and crossing points of the final clipped polygon.
+/// Area, centroid and crossing points of the final clipped polygon; bit k of `on_a` says
+/// whether the edge arriving at pts[k] lies on ∂A.
 #[inline(always)]
-fn finish(r: &Ring) -> Overlap {
-    let len = r.len;
+fn finish(pts: &[Vec2], on_a: u64) -> Overlap {
+    let len = pts.len();
     if len < 3 {
         return Overlap::Separate;
     }
-    let pts = &r.pts[..len];
-    let on_a = &r.on_a[..len];
 
     // Shoelace as a fan of triangles from the first vertex o.
     let o = pts[0];
     let mut area2 = 0.0;
-    let mut moment = Vec2::zeros();
+    let mut moment = ORIGIN;
     let mut extent: f64 = 0.0;
     let mut p = pts[1] - o;
     for &w in &pts[2..] {
@@ -306,39 +284,40 @@ fn finish(r: &Ring) -> Overlap {
     let area = 0.5 * area2;
     let centroid = o + moment / (3.0 * area2);
 
-    // Switch vertices: the arriving edge and the leaving edge lie on different boundaries.
-    let mut count = 0;
-    let mut first = [0usize; 2];
-    let mut prev_on_a = on_a[len - 1];
-    for k in 0..len {
-        // vertex k − 1 (cyclic) switches when edge (k−2 → k−1) and edge (k−1 → k) differ
-        if on_a[k] != prev_on_a {
-            if count < 2 {
-                first[count] = if k == 0 { len - 1 } else { k - 1 };
-            }
-            count += 1;
-        }
-        prev_on_a = on_a[k];
-    }
-    if count == 0 {
+    // Bit k of `switches`: the edges arriving at and leaving vertex k lie on different
+    // boundaries (bit k and bit k+1 of `on_a` differ, cyclically).
+    let full = u64::MAX >> (64 - len);
+    let leaving = ((on_a >> 1) | (on_a << (len - 1))) & full;
+    let switches = on_a ^ leaving;
+    if switches == 0 {
         return Overlap::Contained;
     }
-    let (i1, i2) = if count == 2 { (first[0], first[1]) } else { farthest_switches(pts, on_a) };
-    // c1: where ∂A enters B, i.e. the edge arriving at it is on ∂B and the one leaving on ∂A
-    let (i1, i2) = if on_a[i1] && !on_a[i2] { (i2, i1) } else { (i1, i2) };
+    let (i1, i2) = if switches.count_ones() == 2 {
+        let i1 = switches.trailing_zeros() as usize;
+        (i1, (switches & (switches - 1)).trailing_zeros() as usize)
+    } else {
+        farthest_switches(pts, switches)
+    };
+    // c1: where ∂A enters B, i.e. the edge leaving it is on ∂A
+    let enters = |i: usize| (leaving >> i) & 1 == 1;
+    let (i1, i2) = if enters(i2) && !enters(i1) { (i2, i1) } else { (i1, i2) };
     Overlap::Overlapping(OverlapGeometry { area, centroid, c1: pts[i1], c2: pts[i2] })
 }
 
 /// The two switch vertices farthest apart (more than two crossings: rare, degenerate or deep
 /// contacts). Called only when there are at least two switch vertices.
 #[cold]
-fn farthest_switches(pts: &[Vec2], on_a: &[bool]) -> (usize, usize) {
-    let len = pts.len();
-    let is_switch = |k: usize| on_a[k] != on_a[next(k, len)];
+fn farthest_switches(pts: &[Vec2], switches: u64) -> (usize, usize) {
     let mut best = (0, 0);
     let mut best_d2 = -1.0;
-    for i in (0..len).filter(|&i| is_switch(i)) {
-        for j in (i + 1..len).filter(|&j| is_switch(j)) {
+    let mut outer = switches;
+    while outer != 0 {
+        let i = outer.trailing_zeros() as usize;
+        outer &= outer - 1;
+        let mut inner = outer;
+        while inner != 0 {
+            let j = inner.trailing_zeros() as usize;
+            inner &= inner - 1;
             let d2 = (pts[j] - pts[i]).norm_squared();
             if d2 > best_d2 {
                 best_d2 = d2;
