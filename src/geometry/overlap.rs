@@ -45,6 +45,8 @@
 //! that cannot overflow for convex input; for pathological input (non-convex, NaN) the result
 //! is wrong but the function neither panics in release builds nor reads out of bounds.
 
+use std::mem::MaybeUninit;
+
 use super::MAX_VERTICES;
 use crate::math::{cross, Vec2};
 
@@ -110,8 +112,14 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
 
     let ca = mean(a);
     let cb = mean(b);
-    let ia = facing_edge(a, cb - ca);
-    let jb = facing_edge(b, ca - cb);
+    let u = cb - ca;
+    let (ia, reach_a) = facing_edge(a, u);
+    let (jb, reach_b) = facing_edge(b, -u);
+    // The line of centres is a candidate separating axis too, and it comes for free: the
+    // polygons' extents along it are the support values just found.
+    if reach_a + reach_b < 0.0 {
+        return Overlap::Separate;
+    }
 
     // B's corners against the line of A's facing edge: separation test, and the set of B's
     // edges that can cut the result (those with an end strictly inside).
@@ -133,9 +141,9 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
     if !a.iter().any(|v| cross(eb, v - pb) > 0.0) {
         return Overlap::Separate;
     }
-    let mut ring1 = [ORIGIN; CAP];
-    let mut ring2 = [ORIGIN; CAP];
-    let (mut len, mut on_a) = clip(a, (1 << n) - 1, pb, eb, &mut ring1);
+    let mut ring1 = Buffer::new();
+    let mut ring2 = Buffer::new();
+    clip::<true>(a, 0, pb, eb, &mut ring1);
     let mut src = &mut ring1;
     let mut dst = &mut ring2;
 
@@ -147,7 +155,7 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
         let e = b[next(j, m)] - p;
         let mut d_min = f64::INFINITY;
         let mut d_max = f64::NEG_INFINITY;
-        for v in &src[..len] {
+        for v in src.as_slice() {
             let d = cross(e, v - p);
             d_min = d_min.min(d);
             d_max = d_max.max(d);
@@ -158,10 +166,45 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
         if d_max <= 0.0 || d_max.is_nan() {
             return Overlap::Separate;
         }
-        (len, on_a) = clip(&src[..len], on_a, p, e, dst);
+        clip::<false>(src.as_slice(), src.on_a, p, e, dst);
         std::mem::swap(&mut src, &mut dst);
     }
-    finish(&src[..len], on_a)
+    finish(src.as_slice(), src.on_a)
+}
+
+/// A polygon under clipping: a fixed-capacity stack buffer whose unused tail is never
+/// initialised (zeroing two full buffers cost about a tenth of an overlap test). Bit k of
+/// `on_a` says whether the edge arriving at vertex k (from vertex k − 1, cyclically) lies on
+/// the boundary of A; otherwise it lies on a line of B.
+struct Buffer {
+    pts: [MaybeUninit<Vec2>; CAP],
+    on_a: u64,
+    len: usize,
+}
+
+impl Buffer {
+    #[inline(always)]
+    fn new() -> Self {
+        Self { pts: [const { MaybeUninit::uninit() }; CAP], on_a: 0, len: 0 }
+    }
+
+    /// Appends a vertex and the provenance of the edge arriving at it; beyond the capacity
+    /// (impossible for convex input) the vertex is dropped.
+    #[inline(always)]
+    fn push(&mut self, v: Vec2, edge_on_a: bool) {
+        if self.len < CAP {
+            self.pts[self.len].write(v);
+            self.on_a |= u64::from(edge_on_a) << self.len;
+            self.len += 1;
+        }
+    }
+
+    #[inline(always)]
+    fn as_slice(&self) -> &[Vec2] {
+        // SAFETY: `len ≤ CAP`, and the first `len` elements were written by `push` (`len` only
+        // grows there, and `clip` resets it to 0); `MaybeUninit<Vec2>` has Vec2's layout.
+        unsafe { std::slice::from_raw_parts(self.pts.as_ptr().cast::<Vec2>(), self.len) }
+    }
 }
 
 const ORIGIN: Vec2 = Vec2::new(0.0, 0.0);
@@ -181,9 +224,10 @@ fn mean(v: &[Vec2]) -> Vec2 {
 }
 
 /// Index j of the edge v[j] → v[j+1] whose outward unit normal has the largest component along
-/// `dir`: one of the two edges at the support vertex in direction `dir`.
+/// `dir` (one of the two edges at the support vertex in direction `dir`), and the support
+/// value max v·dir.
 #[inline(always)]
-fn facing_edge(v: &[Vec2], dir: Vec2) -> usize {
+fn facing_edge(v: &[Vec2], dir: Vec2) -> (usize, f64) {
     let n = v.len();
     let mut k = 0;
     let mut best = v[0].dot(&dir);
@@ -202,54 +246,47 @@ fn facing_edge(v: &[Vec2], dir: Vec2) -> usize {
     let e1 = v[after] - v[k];
     let s0 = cross(dir, e0);
     let s1 = cross(dir, e1);
-    if s0 * s0.abs() * e1.norm_squared() > s1 * s1.abs() * e0.norm_squared() {
+    let edge = if s0 * s0.abs() * e1.norm_squared() > s1 * s1.abs() * e0.norm_squared() {
         before
     } else {
         k
-    }
+    };
+    (edge, best)
 }
 
-/// One Sutherland–Hodgman step: writes to `dst` the part of `src` on the inner (left) side of
-/// the directed line through `p` along `e` (a vertex exactly on the line counts as inside).
-/// Bit k of `src_on_a` says whether the edge arriving at src[k] lies on ∂A; returns the new
-/// length and the same mask for `dst`, where new edges along the line are not on ∂A.
+/// One Sutherland–Hodgman step: replaces `dst` by the part of `src` on the inner (left) side
+/// of the directed line through `p` along `e` (a vertex exactly on the line counts as inside).
+/// Bit k of `src_on_a` says whether the edge arriving at src[k] lies on ∂A (`SRC_IS_A`: all of
+/// them, `src` is A itself); new edges along the line are not on ∂A.
 #[inline(always)]
-fn clip(src: &[Vec2], src_on_a: u64, p: Vec2, e: Vec2, dst: &mut [Vec2; CAP]) -> (usize, u64) {
-    let mut len = 0;
-    let mut on_a = 0u64;
-    let mut push = |v: Vec2, edge_on_a: bool| {
-        if len < CAP {
-            dst[len] = v;
-            on_a |= u64::from(edge_on_a) << len;
-            len += 1;
-        }
-    };
+fn clip<const SRC_IS_A: bool>(src: &[Vec2], src_on_a: u64, p: Vec2, e: Vec2, dst: &mut Buffer) {
+    dst.len = 0;
+    dst.on_a = 0;
     let n = src.len();
     let mut u = src[n - 1];
     let mut du = cross(e, u - p);
     for (k, &w) in src.iter().enumerate() {
         let dw = cross(e, w - p);
-        let edge_on_a = (src_on_a >> k) & 1 == 1;
+        let edge_on_a = SRC_IS_A || (src_on_a >> k) & 1 == 1;
         if du >= 0.0 {
             if dw >= 0.0 {
-                push(w, edge_on_a);
+                dst.push(w, edge_on_a);
             } else if du > 0.0 {
                 // leaving: the edge u → w is cut; the part before the cut keeps its provenance
-                push(u + (w - u) * (du / (du - dw)), edge_on_a);
+                dst.push(u + (w - u) * (du / (du - dw)), edge_on_a);
             }
             // du == 0 and dw < 0: leaving exactly at u, which is already kept
         } else if dw > 0.0 {
             // entering: the new edge along the clip line arrives at the cut point
-            push(u + (w - u) * (du / (du - dw)), false);
-            push(w, edge_on_a);
+            dst.push(u + (w - u) * (du / (du - dw)), false);
+            dst.push(w, edge_on_a);
         } else if dw == 0.0 {
             // entering exactly at w
-            push(w, false);
+            dst.push(w, false);
         }
         u = w;
         du = dw;
     }
-    (len, on_a)
 }
 
 /// Area, centroid and crossing points of the final clipped polygon; bit k of `on_a` says
