@@ -6,12 +6,14 @@
 //! matter because the typical contact in a pile is a small overlap (~1 % of a particle's area)
 //! near one corner or edge:
 //!
-//! 1. Each polygon's *facing edge* is found: the edge whose outward unit normal points most
-//!    nearly towards the other polygon's mean vertex. B's vertices are tested against A's
-//!    facing edge and A's vertices against B's; if either set lies entirely on or outside the
-//!    other's edge line, that line separates the polygons (rejection after 2(n+m) cheap
-//!    evaluations). Otherwise A is clipped by B's facing edge first, which usually cuts it down
-//!    to a few vertices at once.
+//! 1. Cheap separating-axis tests first. With u the direction between the polygons' mean
+//!    vertices, each polygon's support vertex along ±u gives its extent along the line of
+//!    centres (the first candidate axis) and its *facing edge*: of the two edges at the support
+//!    vertex, the one whose outward unit normal is closer to ±u. B's corners are tested against
+//!    A's facing edge line and A's corners against B's (two more candidate axes). A pair whose
+//!    bounding circles overlap but whose polygons do not is almost always rejected here, after
+//!    about 3(n + m) dot or cross products. Otherwise A is clipped by B's facing edge first,
+//!    which usually cuts it down to a few vertices at once.
 //! 2. With H_A the inner half-plane of A's facing edge, A ⊆ H_A gives A ∩ B = A ∩ (B ∩ H_A),
 //!    and the convex polygon B ∩ H_A is the intersection of H_A with the half-planes of only
 //!    those edges of B that have an end strictly inside H_A. The other edges of B are skipped:
@@ -19,10 +21,12 @@
 //! 3. A clip whose every vertex is inside is skipped; a clip whose every vertex is on or outside
 //!    the line returns [`Overlap::Separate`] at once.
 //!
-//! Cost is O(n + m + k·s) for a result of k vertices cut by s edges, instead of O(n·m).
-//! O'Rourke's linear-time algorithm was not chosen: for 6–8-gons it has no asymptotic
-//! advantage left, and its degenerate cases (shared edges, corner on edge) are much harder to
-//! get right.
+//! Cost is O(n + m + k·s) for a result of k vertices cut by s edges, instead of O(n·m); for
+//! the paper's 6–8-gons at 1 % overlap, k ≈ 3.4 and s ≈ 0.8 on average. O'Rourke's
+//! linear-time algorithm was not chosen: it has no asymptotic advantage over this, and its
+//! degenerate cases (shared edges, corner on edge) are much harder to get right. Scratch
+//! memory is two uninitialised stack buffers of [`MAX_VERTICES`]-derived capacity, and the
+//! edge provenance below is a bit mask.
 //!
 //! # Crossing points
 //!
@@ -96,11 +100,14 @@ pub enum Overlap {
 /// crossing points (SPEC §2), computed without heap allocation.
 ///
 /// `a` and `b` must be convex and counter-clockwise with 3..=[`MAX_VERTICES`] corners each
-/// (checked by `debug_assert!` only). The result does not depend on the order of the arguments
-/// beyond round-off, except that c1 and c2 are defined relative to A (see [`OverlapGeometry`])
-/// and, in degenerate contacts (shared edges), which points count as crossings: a shared edge
-/// counts as part of ∂A. The caller is expected to have tested bounding circles already; this
-/// function rejects most remaining separated pairs after 2(n+m) edge-line evaluations.
+/// (checked by `debug_assert!` only; in release builds a corner count out of range gives
+/// [`Overlap::Separate`]). The result does not depend on the order of the arguments beyond
+/// round-off, except that c1 and c2 are defined relative to A (see [`OverlapGeometry`]) and,
+/// in exactly degenerate contacts, which points count as crossings: an edge shared by both
+/// polygons counts as part of ∂A, so a polygon inside the other and sharing edges with it is
+/// [`Overlap::Contained`] as A but overlapping (crossings at the ends of its free edges) as B.
+/// The caller is expected to have tested bounding circles already; this function rejects most
+/// remaining separated pairs with three cheap separating-axis tests (see the module docs).
 pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
     let n = a.len();
     let m = b.len();
@@ -314,8 +321,7 @@ fn finish(pts: &[Vec2], on_a: u64) -> Overlap {
     }
     extent = extent.max(p.x.abs()).max(p.y.abs());
     let magnitude = o.x.abs().max(o.y.abs());
-    // also rejects NaN
-    if !(area2 > AREA_TOL * extent * (extent + magnitude)) {
+    if area2 <= AREA_TOL * extent * (extent + magnitude) || area2.is_nan() {
         return Overlap::Separate;
     }
     let area = 0.5 * area2;

@@ -8,7 +8,7 @@
 //! and has no two coincident corners.
 //!
 //! Determinism: the random numbers are drawn in one fixed order (see [`random_ellipse_polygon`]),
-//! and the trigonometric functions are evaluated by [`sin_cos`] below, written with plain IEEE
+//! and the trigonometric functions are evaluated by `sin_cos` below, written with plain IEEE
 //! additions and multiplications, so the same seed gives the same bits on every machine and
 //! with every C library.
 

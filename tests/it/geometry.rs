@@ -226,7 +226,7 @@ fn random_polygons_are_convex_ccw_centred_and_within_bounds() {
             (1.0 - shape.polydispersity) * shape.mean_diameter,
             (1.0 + shape.polydispersity) * shape.mean_diameter,
         );
-        let mut seen = vec![false; MAX_VERTICES + 1];
+        let mut seen = [false; MAX_VERTICES + 1];
         for _ in 0..2000 {
             let snapshot = rng.clone();
             let raw = random_ellipse_polygon(&mut rng, &shape);
