@@ -189,6 +189,19 @@ fn rectangles_match_closed_forms_even_far_from_the_origin() {
     }
 }
 
+/// Extra corners along one edge move the mean vertex away from the centroid but change neither
+/// the shape nor its mass properties (catches a missing parallel-axis shift).
+#[test]
+fn collinear_extra_corners_leave_mass_properties_unchanged() {
+    let (a, b) = (2.0, 1.0);
+    let v =
+        poly(&[(0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0), (2.0, 0.0), (2.0, 1.0), (0.0, 1.0)]);
+    let mp = mass_properties_polygon(&v);
+    assert!(close(mp.area, a * b, 1e-15));
+    assert!(close_v(mp.centroid, vec2(1.0, 0.5), 1e-15));
+    assert!(close(mp.polar_moment, a * b * (a * a + b * b) / 12.0, 1e-15));
+}
+
 #[test]
 fn moving_a_polygon_moves_its_centroid_and_keeps_area_and_moment() {
     let mut rng = SimRng::from_seed_u64(7);
