@@ -662,3 +662,81 @@ proptest! {
         }
     }
 }
+
+/// A near-degenerate pair: B touches A along a shared edge (B is A turned by 180° about the
+/// edge's midpoint) or with one corner on an edge of A, then moves by a tiny or zero offset.
+fn degenerate_pair(
+    seed: u64,
+    edge: usize,
+    mode: u8,
+    scale: i32,
+    direction: f64,
+) -> (Vec<Vec2>, Vec<Vec2>) {
+    let mut rng = SimRng::from_seed_u64(seed);
+    let x = vec2(0.61, 0.27);
+    let a = place(&random_polygon(&mut rng, &wide_shapes()), rng.uniform_in(0.0, TAU), x);
+    let (p, q) = (a[edge % a.len()], a[(edge + 1) % a.len()]);
+    let b: Vec<Vec2> = if mode == 0 {
+        a.iter().map(|v| p + q - v).collect()
+    } else {
+        // B's corner 0 on the edge p–q, B turned so that it lies mostly outside A
+        let shape = random_polygon(&mut rng, &wide_shapes());
+        let on_edge = p + (q - p) * rng.uniform_in(0.1, 0.9);
+        let outward = -perp(q - p).normalize();
+        let angle = outward.y.atan2(outward.x) - shape[0].y.atan2(shape[0].x) + PI;
+        let turned = place(&shape, angle, Vec2::zeros());
+        turned.iter().map(|v| v - turned[0] + on_edge).collect()
+    };
+    let offset = if scale == 0 { 0.0 } else { 6.8e-3 * 10f64.powi(-scale) };
+    let shift = vec2(direction.cos(), direction.sin()) * offset;
+    (a, b.iter().map(|v| v + shift).collect())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 3000,
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    })]
+
+    #[test]
+    fn near_degenerate_contacts_are_finite_and_agree_with_geo(
+        seed in any::<u64>(),
+        edge in 0..MAX_VERTICES,
+        mode in 0..2u8,
+        scale in prop_oneof![Just(0), 6..17i32],
+        direction in 0.0..TAU,
+    ) {
+        let (a, b) = degenerate_pair(seed, edge, mode, scale, direction);
+        let smaller = mass_properties_polygon(&a).area.min(mass_properties_polygon(&b).area);
+        let expected = geo_intersection_area(&a, &b);
+        let geo_floor = 1e-8 * smaller;
+        for (p, q) in [(&a, &b), (&b, &a)] {
+            match overlap_polygon_polygon(p, q) {
+                Overlap::Separate => {
+                    prop_assert!(expected <= geo_floor, "geo {expected:e}");
+                    prop_assert!(reference_clip_area(p, q) <= 1e-11 * smaller);
+                }
+                Overlap::Contained => prop_assert!(false, "contained"),
+                Overlap::Overlapping(g) => {
+                    let all = [g.area, g.centroid.x, g.centroid.y, g.c1.x, g.c1.y, g.c2.x, g.c2.y];
+                    prop_assert!(all.iter().all(|v| v.is_finite()));
+                    // geo's snapping errs by up to ~1e-14 m² on slivers 2 mm long: compare
+                    // loosely with geo, tightly with plain clipping
+                    prop_assert!(close(g.area, expected, 1e-6 * expected + geo_floor));
+                    prop_assert!(close(g.area, reference_clip_area(p, q), 1e-11 * smaller));
+                    for c in [g.c1, g.c2] {
+                        prop_assert!(boundary_distance(c, p) < 1e-12);
+                        prop_assert!(boundary_distance(c, q) < 1e-12);
+                    }
+                    let f = contact_frame(&g, mean_vertex(p), mean_vertex(q), ContactPointRule::Midpoint);
+                    prop_assert!(close(f.normal.norm(), 1.0, 1e-15) && f.char_length.is_finite());
+                }
+            }
+        }
+    }
+}
+
+fn mean_vertex(v: &[Vec2]) -> Vec2 {
+    v.iter().sum::<Vec2>() / v.len() as f64
+}
