@@ -66,9 +66,10 @@ pub fn validate_shape_params(shape: &ShapeParams) -> Result<(), String> {
 /// 4. φ0 = `rng.uniform_in(0, 2π)`;
 /// 5. for k = 0, 1, …, n−1 in turn: ξ_k = `rng.uniform_in(−j·π/n, j·π/n)`,
 ///
-/// with d = `mean_diameter`, p = `polydispersity`, j = `corner_jitter`. Exactly n + 4 draws of
-/// the underlying generator are used when the corner-count draw is not rejected. Corner k is
-/// (a/2·cos φ_k, b/2·sin φ_k) with φ_k = φ0 + 2πk/n + ξ_k.
+/// with d = `mean_diameter`, p = `polydispersity`, j = `corner_jitter`. This consumes n + 4
+/// 64-bit words of the generator (the unbiased corner-count draw needs a second word with
+/// probability below 1e-18). Corner k is (a/2·cos φ_k, b/2·sin φ_k) with
+/// φ_k = φ0 + 2πk/n + ξ_k; a and b are full axis lengths, so a/2 and b/2 are semi-axes.
 ///
 /// # Panics
 /// If [`validate_shape_params`] rejects `shape`.

@@ -6,10 +6,10 @@ use std::f64::consts::{PI, TAU};
 
 use geo::{Area, BooleanOps, LineString, Polygon};
 use proptest::prelude::*;
-use sandpile::geometry::shape::validate_shape_params;
 use sandpile::geometry::{
     bounding_radius, contact_frame, mass_properties_polygon, overlap_polygon_polygon,
-    random_ellipse_polygon, random_polygon, Overlap, OverlapGeometry, MAX_VERTICES,
+    random_ellipse_polygon, random_polygon, validate_shape_params, Overlap, OverlapGeometry,
+    MAX_VERTICES,
 };
 use sandpile::math::{cross, perp, rotate, vec2, Vec2};
 use sandpile::model::params::{ContactPointRule, ShapeParams};
@@ -39,6 +39,10 @@ fn regular(n: usize, r: f64, phase: f64, centre: Vec2) -> Vec<Vec2> {
 fn place(v: &[Vec2], angle: f64, x: Vec2) -> Vec<Vec2> {
     let (s, c) = angle.sin_cos();
     v.iter().map(|p| x + rotate(*p, c, s)).collect()
+}
+
+fn mean_vertex(v: &[Vec2]) -> Vec2 {
+    v.iter().sum::<Vec2>() / v.len() as f64
 }
 
 fn overlapping(a: &[Vec2], b: &[Vec2]) -> OverlapGeometry {
@@ -735,8 +739,4 @@ proptest! {
             }
         }
     }
-}
-
-fn mean_vertex(v: &[Vec2]) -> Vec2 {
-    v.iter().sum::<Vec2>() / v.len() as f64
 }
