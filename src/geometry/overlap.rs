@@ -87,7 +87,7 @@ pub struct OverlapGeometry {
 pub enum Overlap {
     /// The polygons are disjoint or only touch: the overlap area is zero to round-off (twice
     /// the area ≤ 128·ε·L·(L + |coordinates|), L the overlap's extent; for 7 mm particles at
-    /// 1 m from the origin about 2e-16 m², a millionth of a millionth of a particle's area).
+    /// 1 m from the origin about 2e-16 m², or 5e-12 of a particle's area).
     Separate,
     /// The boundaries cross and the overlap has positive area.
     Overlapping(OverlapGeometry),
