@@ -6,12 +6,14 @@
 //! matter because the typical contact in a pile is a small overlap (~1 % of a particle's area)
 //! near one corner or edge:
 //!
-//! 1. Each polygon's *facing edge* is found: the edge whose outward unit normal points most
-//!    nearly towards the other polygon's mean vertex. B's vertices are tested against A's
-//!    facing edge and A's vertices against B's; if either set lies entirely on or outside the
-//!    other's edge line, that line separates the polygons (rejection after 2(n+m) cheap
-//!    evaluations). Otherwise A is clipped by B's facing edge first, which usually cuts it down
-//!    to a few vertices at once.
+//! 1. Cheap separating-axis tests first. With u the direction between the polygons' mean
+//!    vertices, each polygon's support vertex along ±u gives its extent along the line of
+//!    centres (the first candidate axis) and its *facing edge*: of the two edges at the support
+//!    vertex, the one whose outward unit normal is closer to ±u. B's corners are tested against
+//!    A's facing edge line and A's corners against B's (two more candidate axes). A pair whose
+//!    bounding circles overlap but whose polygons do not is almost always rejected here, after
+//!    about 3(n + m) dot or cross products. Otherwise A is clipped by B's facing edge first,
+//!    which usually cuts it down to a few vertices at once.
 //! 2. With H_A the inner half-plane of A's facing edge, A ⊆ H_A gives A ∩ B = A ∩ (B ∩ H_A),
 //!    and the convex polygon B ∩ H_A is the intersection of H_A with the half-planes of only
 //!    those edges of B that have an end strictly inside H_A. The other edges of B are skipped:
@@ -19,10 +21,12 @@
 //! 3. A clip whose every vertex is inside is skipped; a clip whose every vertex is on or outside
 //!    the line returns [`Overlap::Separate`] at once.
 //!
-//! Cost is O(n + m + k·s) for a result of k vertices cut by s edges, instead of O(n·m).
-//! O'Rourke's linear-time algorithm was not chosen: for 6–8-gons it has no asymptotic
-//! advantage left, and its degenerate cases (shared edges, corner on edge) are much harder to
-//! get right.
+//! Cost is O(n + m + k·s) for a result of k vertices cut by s edges, instead of O(n·m); for
+//! the paper's 6–8-gons at 1 % overlap, k ≈ 3.4 and s ≈ 0.8 on average. O'Rourke's
+//! linear-time algorithm was not chosen: it has no asymptotic advantage over this, and its
+//! degenerate cases (shared edges, corner on edge) are much harder to get right. Scratch
+//! memory is two uninitialised stack buffers of [`MAX_VERTICES`]-derived capacity, and the
+//! edge provenance below is a bit mask.
 //!
 //! # Crossing points
 //!
@@ -45,13 +49,16 @@
 //! that cannot overflow for convex input; for pathological input (non-convex, NaN) the result
 //! is wrong but the function neither panics in release builds nor reads out of bounds.
 
+use std::mem::MaybeUninit;
+
 use super::MAX_VERTICES;
 use crate::math::{cross, Vec2};
 
 /// Vertex capacity of the clipping buffers. The intersection of two convex polygons has at
 /// most n + m ≤ 2·`MAX_VERTICES` corners; the rest is head-room for round-off on nearly
-/// collinear vertices.
+/// collinear vertices. At most 64: provenance is kept in a `u64` bit mask.
 const CAP: usize = 3 * MAX_VERTICES;
+const _: () = assert!(CAP <= 64 && MAX_VERTICES <= 32);
 
 /// Relative round-off threshold on the overlap area: twice the area below
 /// `AREA_TOL·L·(L + |o|)` counts as zero, with L the overlap's extent and |o| the magnitude of
@@ -80,7 +87,7 @@ pub struct OverlapGeometry {
 pub enum Overlap {
     /// The polygons are disjoint or only touch: the overlap area is zero to round-off (twice
     /// the area ≤ 128·ε·L·(L + |coordinates|), L the overlap's extent; for 7 mm particles at
-    /// 1 m from the origin about 2e-16 m², a millionth of a millionth of a particle's area).
+    /// 1 m from the origin about 2e-16 m², or 5e-12 of a particle's area).
     Separate,
     /// The boundaries cross and the overlap has positive area.
     Overlapping(OverlapGeometry),
@@ -93,11 +100,14 @@ pub enum Overlap {
 /// crossing points (SPEC §2), computed without heap allocation.
 ///
 /// `a` and `b` must be convex and counter-clockwise with 3..=[`MAX_VERTICES`] corners each
-/// (checked by `debug_assert!` only). The result does not depend on the order of the arguments
-/// beyond round-off, except that c1 and c2 are defined relative to A (see [`OverlapGeometry`])
-/// and, in degenerate contacts (shared edges), which points count as crossings: a shared edge
-/// counts as part of ∂A. The caller is expected to have tested bounding circles already; this
-/// function rejects most remaining separated pairs after 2(n+m) edge-line evaluations.
+/// (checked by `debug_assert!` only; in release builds a corner count out of range gives
+/// [`Overlap::Separate`]). The result does not depend on the order of the arguments beyond
+/// round-off, except that c1 and c2 are defined relative to A (see [`OverlapGeometry`]) and,
+/// in exactly degenerate contacts, which points count as crossings: an edge shared by both
+/// polygons counts as part of ∂A, so a polygon inside the other and sharing edges with it is
+/// [`Overlap::Contained`] as A but overlapping (crossings at the ends of its free edges) as B.
+/// The caller is expected to have tested bounding circles already; this function rejects most
+/// remaining separated pairs with three cheap separating-axis tests (see the module docs).
 pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
     let n = a.len();
     let m = b.len();
@@ -109,58 +119,53 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
 
     let ca = mean(a);
     let cb = mean(b);
-    let ia = facing_edge(a, cb - ca);
-    let jb = facing_edge(b, ca - cb);
+    let u = cb - ca;
+    let (ia, reach_a) = facing_edge(a, u);
+    let (jb, reach_b) = facing_edge(b, -u);
+    // The line of centres is a candidate separating axis too, and it comes for free: the
+    // polygons' extents along it are the support values just found.
+    if reach_a + reach_b < 0.0 {
+        return Overlap::Separate;
+    }
 
     // B's corners against the line of A's facing edge: separation test, and the set of B's
     // edges that can cut the result (those with an end strictly inside).
     let pa = a[ia];
     let ea = a[next(ia, n)] - pa;
-    let mut db = [0.0; MAX_VERTICES];
-    let mut db_max = f64::NEG_INFINITY;
-    for (d, v) in db.iter_mut().zip(b) {
-        *d = cross(ea, v - pa);
-        db_max = db_max.max(*d);
+    let mut b_inside: u32 = 0; // bit k: corner k of B strictly inside
+    for (k, v) in b.iter().enumerate() {
+        b_inside |= u32::from(cross(ea, v - pa) > 0.0) << k;
     }
-    if db_max <= 0.0 || db_max.is_nan() {
+    if b_inside == 0 {
         return Overlap::Separate;
     }
+    // bit j: edge j (corner j → corner j+1) has an end strictly inside
+    let mut cutting = b_inside | (b_inside >> 1) | ((b_inside & 1) << (m - 1));
 
     // A's corners against the line of B's facing edge: separation test and first clip.
     let pb = b[jb];
     let eb = b[next(jb, m)] - pb;
-    let mut d = [0.0; CAP];
-    let mut da_max = f64::NEG_INFINITY;
-    for (dk, v) in d.iter_mut().zip(a) {
-        *dk = cross(eb, v - pb);
-        da_max = da_max.max(*dk);
-    }
-    if da_max <= 0.0 || da_max.is_nan() {
+    if !a.iter().any(|v| cross(eb, v - pb) > 0.0) {
         return Overlap::Separate;
     }
-
-    let mut ring1 = Ring::new();
-    let mut ring2 = Ring::new();
-    clip(a, &ALL_ON_A[..n], &d[..n], &mut ring1);
+    let mut ring1 = Buffer::new();
+    let mut ring2 = Buffer::new();
+    clip::<true>(a, 0, pb, eb, &mut ring1);
     let mut src = &mut ring1;
     let mut dst = &mut ring2;
 
-    let mut j = jb;
-    for _ in 1..m {
-        j = next(j, m);
-        let j1 = next(j, m);
-        if !(db[j] > 0.0 || db[j1] > 0.0) {
-            continue; // this edge of B lies outside A's facing half-plane: it cannot cut
-        }
+    cutting &= !(1 << jb);
+    while cutting != 0 {
+        let j = cutting.trailing_zeros() as usize;
+        cutting &= cutting - 1;
         let p = b[j];
-        let e = b[j1] - p;
-        let len = src.len;
+        let e = b[next(j, m)] - p;
         let mut d_min = f64::INFINITY;
         let mut d_max = f64::NEG_INFINITY;
-        for (dk, v) in d[..len].iter_mut().zip(&src.pts[..len]) {
-            *dk = cross(e, v - p);
-            d_min = d_min.min(*dk);
-            d_max = d_max.max(*dk);
+        for v in src.as_slice() {
+            let d = cross(e, v - p);
+            d_min = d_min.min(d);
+            d_max = d_max.max(d);
         }
         if d_min >= 0.0 {
             continue; // nothing outside this edge
@@ -168,38 +173,48 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
         if d_max <= 0.0 || d_max.is_nan() {
             return Overlap::Separate;
         }
-        clip(&src.pts[..len], &src.on_a[..len], &d[..len], dst);
+        clip::<false>(src.as_slice(), src.on_a, p, e, dst);
         std::mem::swap(&mut src, &mut dst);
     }
-    finish(src)
+    finish(src.as_slice(), src.on_a)
 }
 
-/// Provenance of the original edges of A: all on ∂A.
-const ALL_ON_A: [bool; MAX_VERTICES] = [true; MAX_VERTICES];
-
-/// A polygon under clipping. `on_a[k]` says whether the edge arriving at vertex k (from vertex
-/// k − 1, cyclically) lies on the boundary of A; otherwise it lies on a line of B.
-struct Ring {
-    pts: [Vec2; CAP],
-    on_a: [bool; CAP],
+/// A polygon under clipping: a fixed-capacity stack buffer whose unused tail is never
+/// initialised (zeroing two full buffers cost about a tenth of an overlap test). Bit k of
+/// `on_a` says whether the edge arriving at vertex k (from vertex k − 1, cyclically) lies on
+/// the boundary of A; otherwise it lies on a line of B.
+struct Buffer {
+    pts: [MaybeUninit<Vec2>; CAP],
+    on_a: u64,
     len: usize,
 }
 
-impl Ring {
+impl Buffer {
     #[inline(always)]
     fn new() -> Self {
-        Self { pts: [Vec2::zeros(); CAP], on_a: [false; CAP], len: 0 }
+        Self { pts: [const { MaybeUninit::uninit() }; CAP], on_a: 0, len: 0 }
     }
 
+    /// Appends a vertex and the provenance of the edge arriving at it; beyond the capacity
+    /// (impossible for convex input) the vertex is dropped.
     #[inline(always)]
-    fn push(&mut self, p: Vec2, on_a: bool) {
+    fn push(&mut self, v: Vec2, edge_on_a: bool) {
         if self.len < CAP {
-            self.pts[self.len] = p;
-            self.on_a[self.len] = on_a;
+            self.pts[self.len].write(v);
+            self.on_a |= u64::from(edge_on_a) << self.len;
             self.len += 1;
         }
     }
+
+    #[inline(always)]
+    fn as_slice(&self) -> &[Vec2] {
+        // SAFETY: `len ≤ CAP`, and the first `len` elements were written by `push` (`len` only
+        // grows there, and `clip` resets it to 0); `MaybeUninit<Vec2>` has Vec2's layout.
+        unsafe { std::slice::from_raw_parts(self.pts.as_ptr().cast::<Vec2>(), self.len) }
+    }
 }
+
+const ORIGIN: Vec2 = Vec2::new(0.0, 0.0);
 
 #[inline(always)]
 fn next(i: usize, n: usize) -> usize {
@@ -212,58 +227,66 @@ fn next(i: usize, n: usize) -> usize {
 
 #[inline(always)]
 fn mean(v: &[Vec2]) -> Vec2 {
-    v.iter().fold(Vec2::zeros(), |s, p| s + p) / v.len() as f64
+    v.iter().fold(ORIGIN, |s, p| s + p) / v.len() as f64
 }
 
 /// Index j of the edge v[j] → v[j+1] whose outward unit normal has the largest component along
-/// `dir` (ties and NaN: the first).
+/// `dir` (one of the two edges at the support vertex in direction `dir`), and the support
+/// value max v·dir.
 #[inline(always)]
-fn facing_edge(v: &[Vec2], dir: Vec2) -> usize {
+fn facing_edge(v: &[Vec2], dir: Vec2) -> (usize, f64) {
     let n = v.len();
-    let mut best = 0;
-    let mut best_score = f64::NEG_INFINITY;
-    let mut prev = v[n - 1];
-    for (k, &w) in v.iter().enumerate() {
-        // Edge prev → w is edge k − 1; its outward normal is (e.y, −e.x) for a CCW polygon.
-        let e = w - prev;
-        let s = cross(dir, e);
-        // sign-preserving square of the normalised projection, no square root needed
-        let score = s * s.abs() / e.norm_squared();
-        if score > best_score {
-            best_score = score;
-            best = k;
+    let mut k = 0;
+    let mut best = v[0].dot(&dir);
+    for (i, w) in v.iter().enumerate().skip(1) {
+        let s = w.dot(&dir);
+        if s > best {
+            best = s;
+            k = i;
         }
-        prev = w;
     }
-    if best == 0 {
-        n - 1
+    let before = if k == 0 { n - 1 } else { k - 1 };
+    let after = next(k, n);
+    // Outward normal of a counter-clockwise edge e is (e.y, −e.x); its component along dir is
+    // dir × e. Compare s0/|e0| with s1/|e1| without a square root or a division.
+    let e0 = v[k] - v[before];
+    let e1 = v[after] - v[k];
+    let s0 = cross(dir, e0);
+    let s1 = cross(dir, e1);
+    let edge = if s0 * s0.abs() * e1.norm_squared() > s1 * s1.abs() * e0.norm_squared() {
+        before
     } else {
-        best - 1
-    }
+        k
+    };
+    (edge, best)
 }
 
-/// One Sutherland–Hodgman step: keeps the part of `src` where `d ≥ 0` (inside the clip line),
-/// `d[k]` being vertex k's signed distance (scaled) from that line. New edges along the line
-/// are marked as not on ∂A.
+/// One Sutherland–Hodgman step: replaces `dst` by the part of `src` on the inner (left) side
+/// of the directed line through `p` along `e` (a vertex exactly on the line counts as inside).
+/// Bit k of `src_on_a` says whether the edge arriving at src[k] lies on ∂A (`SRC_IS_A`: all of
+/// them, `src` is A itself); new edges along the line are not on ∂A.
 #[inline(always)]
-fn clip(src: &[Vec2], src_on_a: &[bool], d: &[f64], dst: &mut Ring) {
+fn clip<const SRC_IS_A: bool>(src: &[Vec2], src_on_a: u64, p: Vec2, e: Vec2, dst: &mut Buffer) {
     dst.len = 0;
+    dst.on_a = 0;
     let n = src.len();
     let mut u = src[n - 1];
-    let mut du = d[n - 1];
-    for ((&w, &dw), &on_a) in src.iter().zip(d).zip(src_on_a) {
+    let mut du = cross(e, u - p);
+    for (k, &w) in src.iter().enumerate() {
+        let dw = cross(e, w - p);
+        let edge_on_a = SRC_IS_A || (src_on_a >> k) & 1 == 1;
         if du >= 0.0 {
             if dw >= 0.0 {
-                dst.push(w, on_a);
+                dst.push(w, edge_on_a);
             } else if du > 0.0 {
                 // leaving: the edge u → w is cut; the part before the cut keeps its provenance
-                dst.push(u + (w - u) * (du / (du - dw)), on_a);
+                dst.push(u + (w - u) * (du / (du - dw)), edge_on_a);
             }
             // du == 0 and dw < 0: leaving exactly at u, which is already kept
         } else if dw > 0.0 {
             // entering: the new edge along the clip line arrives at the cut point
             dst.push(u + (w - u) * (du / (du - dw)), false);
-            dst.push(w, on_a);
+            dst.push(w, edge_on_a);
         } else if dw == 0.0 {
             // entering exactly at w
             dst.push(w, false);
@@ -273,20 +296,19 @@ fn clip(src: &[Vec2], src_on_a: &[bool], d: &[f64], dst: &mut Ring) {
     }
 }
 
-/// Area, centroid and crossing points of the final clipped polygon.
+/// Area, centroid and crossing points of the final clipped polygon; bit k of `on_a` says
+/// whether the edge arriving at pts[k] lies on ∂A.
 #[inline(always)]
-fn finish(r: &Ring) -> Overlap {
-    let len = r.len;
+fn finish(pts: &[Vec2], on_a: u64) -> Overlap {
+    let len = pts.len();
     if len < 3 {
         return Overlap::Separate;
     }
-    let pts = &r.pts[..len];
-    let on_a = &r.on_a[..len];
 
     // Shoelace as a fan of triangles from the first vertex o.
     let o = pts[0];
     let mut area2 = 0.0;
-    let mut moment = Vec2::zeros();
+    let mut moment = ORIGIN;
     let mut extent: f64 = 0.0;
     let mut p = pts[1] - o;
     for &w in &pts[2..] {
@@ -299,46 +321,46 @@ fn finish(r: &Ring) -> Overlap {
     }
     extent = extent.max(p.x.abs()).max(p.y.abs());
     let magnitude = o.x.abs().max(o.y.abs());
-    // also rejects NaN
-    if !(area2 > AREA_TOL * extent * (extent + magnitude)) {
+    if area2 <= AREA_TOL * extent * (extent + magnitude) || area2.is_nan() {
         return Overlap::Separate;
     }
     let area = 0.5 * area2;
     let centroid = o + moment / (3.0 * area2);
 
-    // Switch vertices: the arriving edge and the leaving edge lie on different boundaries.
-    let mut count = 0;
-    let mut first = [0usize; 2];
-    let mut prev_on_a = on_a[len - 1];
-    for k in 0..len {
-        // vertex k − 1 (cyclic) switches when edge (k−2 → k−1) and edge (k−1 → k) differ
-        if on_a[k] != prev_on_a {
-            if count < 2 {
-                first[count] = if k == 0 { len - 1 } else { k - 1 };
-            }
-            count += 1;
-        }
-        prev_on_a = on_a[k];
-    }
-    if count == 0 {
+    // Bit k of `switches`: the edges arriving at and leaving vertex k lie on different
+    // boundaries (bit k and bit k+1 of `on_a` differ, cyclically).
+    let full = u64::MAX >> (64 - len);
+    let leaving = ((on_a >> 1) | (on_a << (len - 1))) & full;
+    let switches = on_a ^ leaving;
+    if switches == 0 {
         return Overlap::Contained;
     }
-    let (i1, i2) = if count == 2 { (first[0], first[1]) } else { farthest_switches(pts, on_a) };
-    // c1: where ∂A enters B, i.e. the edge arriving at it is on ∂B and the one leaving on ∂A
-    let (i1, i2) = if on_a[i1] && !on_a[i2] { (i2, i1) } else { (i1, i2) };
+    let (i1, i2) = if switches.count_ones() == 2 {
+        let i1 = switches.trailing_zeros() as usize;
+        (i1, (switches & (switches - 1)).trailing_zeros() as usize)
+    } else {
+        farthest_switches(pts, switches)
+    };
+    // c1: where ∂A enters B, i.e. the edge leaving it is on ∂A
+    let enters = |i: usize| (leaving >> i) & 1 == 1;
+    let (i1, i2) = if enters(i2) && !enters(i1) { (i2, i1) } else { (i1, i2) };
     Overlap::Overlapping(OverlapGeometry { area, centroid, c1: pts[i1], c2: pts[i2] })
 }
 
 /// The two switch vertices farthest apart (more than two crossings: rare, degenerate or deep
 /// contacts). Called only when there are at least two switch vertices.
 #[cold]
-fn farthest_switches(pts: &[Vec2], on_a: &[bool]) -> (usize, usize) {
-    let len = pts.len();
-    let is_switch = |k: usize| on_a[k] != on_a[next(k, len)];
+fn farthest_switches(pts: &[Vec2], switches: u64) -> (usize, usize) {
     let mut best = (0, 0);
     let mut best_d2 = -1.0;
-    for i in (0..len).filter(|&i| is_switch(i)) {
-        for j in (i + 1..len).filter(|&j| is_switch(j)) {
+    let mut outer = switches;
+    while outer != 0 {
+        let i = outer.trailing_zeros() as usize;
+        outer &= outer - 1;
+        let mut inner = outer;
+        while inner != 0 {
+            let j = inner.trailing_zeros() as usize;
+            inner &= inner - 1;
             let d2 = (pts[j] - pts[i]).norm_squared();
             if d2 > best_d2 {
                 best_d2 = d2;

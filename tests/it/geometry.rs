@@ -6,10 +6,10 @@ use std::f64::consts::{PI, TAU};
 
 use geo::{Area, BooleanOps, LineString, Polygon};
 use proptest::prelude::*;
-use sandpile::geometry::shape::validate_shape_params;
 use sandpile::geometry::{
     bounding_radius, contact_frame, mass_properties_polygon, overlap_polygon_polygon,
-    random_ellipse_polygon, random_polygon, Overlap, OverlapGeometry, MAX_VERTICES,
+    random_ellipse_polygon, random_polygon, validate_shape_params, Overlap, OverlapGeometry,
+    MAX_VERTICES,
 };
 use sandpile::math::{cross, perp, rotate, vec2, Vec2};
 use sandpile::model::params::{ContactPointRule, ShapeParams};
@@ -39,6 +39,10 @@ fn regular(n: usize, r: f64, phase: f64, centre: Vec2) -> Vec<Vec2> {
 fn place(v: &[Vec2], angle: f64, x: Vec2) -> Vec<Vec2> {
     let (s, c) = angle.sin_cos();
     v.iter().map(|p| x + rotate(*p, c, s)).collect()
+}
+
+fn mean_vertex(v: &[Vec2]) -> Vec2 {
+    v.iter().sum::<Vec2>() / v.len() as f64
 }
 
 fn overlapping(a: &[Vec2], b: &[Vec2]) -> OverlapGeometry {
@@ -189,6 +193,19 @@ fn rectangles_match_closed_forms_even_far_from_the_origin() {
     }
 }
 
+/// Extra corners along one edge move the mean vertex away from the centroid but change neither
+/// the shape nor its mass properties (catches a missing parallel-axis shift).
+#[test]
+fn collinear_extra_corners_leave_mass_properties_unchanged() {
+    let (a, b) = (2.0, 1.0);
+    let v =
+        poly(&[(0.0, 0.0), (0.5, 0.0), (1.0, 0.0), (1.5, 0.0), (2.0, 0.0), (2.0, 1.0), (0.0, 1.0)]);
+    let mp = mass_properties_polygon(&v);
+    assert!(close(mp.area, a * b, 1e-15));
+    assert!(close_v(mp.centroid, vec2(1.0, 0.5), 1e-15));
+    assert!(close(mp.polar_moment, a * b * (a * a + b * b) / 12.0, 1e-15));
+}
+
 #[test]
 fn moving_a_polygon_moves_its_centroid_and_keeps_area_and_moment() {
     let mut rng = SimRng::from_seed_u64(7);
@@ -226,7 +243,7 @@ fn random_polygons_are_convex_ccw_centred_and_within_bounds() {
             (1.0 - shape.polydispersity) * shape.mean_diameter,
             (1.0 + shape.polydispersity) * shape.mean_diameter,
         );
-        let mut seen = vec![false; MAX_VERTICES + 1];
+        let mut seen = [false; MAX_VERTICES + 1];
         for _ in 0..2000 {
             let snapshot = rng.clone();
             let raw = random_ellipse_polygon(&mut rng, &shape);
@@ -644,6 +661,80 @@ proptest! {
                 match overlap_polygon_polygon(&b, &a) {
                     Overlap::Overlapping(h) => prop_assert!(close(h.area, g.area, 1e-12 * smaller)),
                     other => prop_assert!(false, "swapped: {other:?}"),
+                }
+            }
+        }
+    }
+}
+
+/// A near-degenerate pair: B touches A along a shared edge (B is A turned by 180° about the
+/// edge's midpoint) or with one corner on an edge of A, then moves by a tiny or zero offset.
+fn degenerate_pair(
+    seed: u64,
+    edge: usize,
+    mode: u8,
+    scale: i32,
+    direction: f64,
+) -> (Vec<Vec2>, Vec<Vec2>) {
+    let mut rng = SimRng::from_seed_u64(seed);
+    let x = vec2(0.61, 0.27);
+    let a = place(&random_polygon(&mut rng, &wide_shapes()), rng.uniform_in(0.0, TAU), x);
+    let (p, q) = (a[edge % a.len()], a[(edge + 1) % a.len()]);
+    let b: Vec<Vec2> = if mode == 0 {
+        a.iter().map(|v| p + q - v).collect()
+    } else {
+        // B's corner 0 on the edge p–q, B turned so that it lies mostly outside A
+        let shape = random_polygon(&mut rng, &wide_shapes());
+        let on_edge = p + (q - p) * rng.uniform_in(0.1, 0.9);
+        let outward = -perp(q - p).normalize();
+        let angle = outward.y.atan2(outward.x) - shape[0].y.atan2(shape[0].x) + PI;
+        let turned = place(&shape, angle, Vec2::zeros());
+        turned.iter().map(|v| v - turned[0] + on_edge).collect()
+    };
+    let offset = if scale == 0 { 0.0 } else { 6.8e-3 * 10f64.powi(-scale) };
+    let shift = vec2(direction.cos(), direction.sin()) * offset;
+    (a, b.iter().map(|v| v + shift).collect())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 3000,
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    })]
+
+    #[test]
+    fn near_degenerate_contacts_are_finite_and_agree_with_geo(
+        seed in any::<u64>(),
+        edge in 0..MAX_VERTICES,
+        mode in 0..2u8,
+        scale in prop_oneof![Just(0), 6..17i32],
+        direction in 0.0..TAU,
+    ) {
+        let (a, b) = degenerate_pair(seed, edge, mode, scale, direction);
+        let smaller = mass_properties_polygon(&a).area.min(mass_properties_polygon(&b).area);
+        let expected = geo_intersection_area(&a, &b);
+        let geo_floor = 1e-8 * smaller;
+        for (p, q) in [(&a, &b), (&b, &a)] {
+            match overlap_polygon_polygon(p, q) {
+                Overlap::Separate => {
+                    prop_assert!(expected <= geo_floor, "geo {expected:e}");
+                    prop_assert!(reference_clip_area(p, q) <= 1e-11 * smaller);
+                }
+                Overlap::Contained => prop_assert!(false, "contained"),
+                Overlap::Overlapping(g) => {
+                    let all = [g.area, g.centroid.x, g.centroid.y, g.c1.x, g.c1.y, g.c2.x, g.c2.y];
+                    prop_assert!(all.iter().all(|v| v.is_finite()));
+                    // geo's snapping errs by up to ~1e-14 m² on slivers 2 mm long: compare
+                    // loosely with geo, tightly with plain clipping
+                    prop_assert!(close(g.area, expected, 1e-6 * expected + geo_floor));
+                    prop_assert!(close(g.area, reference_clip_area(p, q), 1e-11 * smaller));
+                    for c in [g.c1, g.c2] {
+                        prop_assert!(boundary_distance(c, p) < 1e-12);
+                        prop_assert!(boundary_distance(c, q) < 1e-12);
+                    }
+                    let f = contact_frame(&g, mean_vertex(p), mean_vertex(q), ContactPointRule::Midpoint);
+                    prop_assert!(close(f.normal.norm(), 1.0, 1e-15) && f.char_length.is_finite());
                 }
             }
         }
