@@ -44,7 +44,9 @@ impl NeighbourList {
         let limit = 0.25 * self.skin * self.skin;
         positions.iter().zip(&self.reference).any(|(p, r)| {
             let (dx, dy) = (p[0] - r[0], p[1] - r[1]);
-            !(dx * dx + dy * dy <= limit)
+            // A non-finite position also asks for a rebuild (where it is caught).
+            let d2 = dx * dx + dy * dy;
+            d2.is_nan() || d2 > limit
         })
     }
 

@@ -92,6 +92,14 @@ mod tests {
             }
             p.vertex_offsets.push(p.vertices_x.len() as u32);
         }
+        // A stray particle lying beside the pile must not flatten the right flank.
+        p.id.push(p.id.len() as u32);
+        p.fixed.push(false);
+        for (vx, vy) in [(0.6, 0.0), (0.61, 0.0), (0.605, 0.05)] {
+            p.vertices_x.push(vx);
+            p.vertices_y.push(vy);
+        }
+        p.vertex_offsets.push(p.vertices_x.len() as u32);
         let a = angle_of_repose(&p, 0.0, w);
         assert!((a.left_deg - 30.0).abs() < 0.5, "{a:?}");
         assert!((a.right_deg - 30.0).abs() < 0.5, "{a:?}");

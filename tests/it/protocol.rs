@@ -31,7 +31,11 @@ impl StateSink for Collect {
     }
 }
 
-pub fn run(spec: &JobSpec, store: Option<&CheckpointStore>, abort: Option<u64>) -> Result<Vec<RecordedState>, JobError> {
+pub fn run(
+    spec: &JobSpec,
+    store: Option<&CheckpointStore>,
+    abort: Option<u64>,
+) -> Result<Vec<RecordedState>, JobError> {
     let cancel = AtomicBool::new(false);
     let mut sink = Collect::default();
     let verbose = std::env::var_os("SANDPILE_TEST_PROGRESS").is_some();
@@ -88,12 +92,16 @@ fn check_pile(states: &[RecordedState], label: &str) {
     let pre = &states[0];
     let p = &pre.snapshot.particles;
     let movable = p.fixed.iter().filter(|f| !**f).count();
-    assert!(movable >= 280 && movable <= 300, "{label}: {movable} particles in the pile");
+    assert!((280..=300).contains(&movable), "{label}: {movable} particles in the pile");
     let a = pre.angle;
-    eprintln!("{label}: angle of repose left {:.1}° right {:.1}° mean {:.1}°", a.left_deg, a.right_deg, a.mean_deg);
+    eprintln!(
+        "{label}: angle of repose left {:.1}° right {:.1}° mean {:.1}°",
+        a.left_deg, a.right_deg, a.mean_deg
+    );
     assert!(a.mean_deg > 15.0 && a.mean_deg < 40.0, "{label}: angle {a:?}");
     // No deep overlaps: every overlap is below a few percent of the smaller particle's area.
-    let area: std::collections::BTreeMap<u32, f64> = (0..p.len()).map(|k| (p.id[k], p.area[k])).collect();
+    let area: std::collections::BTreeMap<u32, f64> =
+        (0..p.len()).map(|k| (p.id[k], p.area[k])).collect();
     let c = &pre.snapshot.contacts;
     let worst = (0..c.len())
         .map(|k| c.overlap_area[k] / area[&c.i[k]].min(area[&c.j[k]]))
@@ -116,12 +124,13 @@ fn a_ten_percent_gravity_reduction_unloads_the_floor_and_expands_the_pile() {
     for (label, states) in [("point", point_pile()), ("line", line_pile())] {
         let (pre, post) = (&states[0].snapshot, &states[1].snapshot);
         assert!((post.gravity - 0.9 * pre.gravity).abs() < 1e-12);
-        let ratio = floor_reaction(&post) / floor_reaction(&pre);
+        let ratio = floor_reaction(post) / floor_reaction(pre);
         assert!((ratio - 0.9).abs() < 0.01, "{label}: floor reaction ratio {ratio}");
         let (p0, p1) = (&pre.particles, &post.particles);
         assert_eq!(p0.id, p1.id, "{label}: particles changed");
-        let rise: f64 = (0..p0.len()).filter(|&k| !p0.fixed[k]).map(|k| p1.y[k] - p0.y[k]).sum::<f64>()
-            / p0.len() as f64;
+        let rise: f64 =
+            (0..p0.len()).filter(|&k| !p0.fixed[k]).map(|k| p1.y[k] - p0.y[k]).sum::<f64>()
+                / p0.len() as f64;
         assert!(rise > 0.0, "{label}: mean vertical displacement {rise:e} m");
     }
 }
