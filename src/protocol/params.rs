@@ -21,7 +21,9 @@ pub struct PourParams {
     /// Floor width in m; `null` picks the protocol's default (point source: wide enough that
     /// nothing falls off; line source: the width whose triangular heap holds the target).
     pub floor_width: Option<f64>,
-    /// Insertion attempts per second of simulated time (1/s).
+    /// Insertion attempts per second of simulated time (1/s). The default, 20/s, stays below
+    /// the ≈25/s at which a particle dropped from rest clears a source of width d (SPEC §5);
+    /// a faster point source needs a wider source or an initial speed (a funnel's outflow).
     pub insertion_rate: f64,
     /// Drop height above the local surface, in mean diameters (SPEC default 2).
     pub drop_height: f64,
@@ -39,10 +41,10 @@ impl Default for PourParams {
     fn default() -> Self {
         Self {
             floor_width: None,
-            insertion_rate: 100.0,
+            insertion_rate: 20.0,
             drop_height: 2.0,
-            initial_speed: 0.5,
-            source_width: 4.0,
+            initial_speed: 0.0,
+            source_width: 1.0,
             removal_depth: 2.0,
             max_time: 600.0,
         }

@@ -14,10 +14,10 @@ pub struct AngleOfRepose {
 
 /// Measures the angle of repose of the pile of movable particles in `p` resting on a floor at
 /// `floor_top` (m). The surface profile is the highest vertex in each column of width
-/// `column` (m); straight lines are fitted (least squares) to the left and the right flank
-/// (contiguous columns left and right of the highest column, down to 10 % of the height), using only surface points between 10 % and
-/// 80 % of the pile height (the top 20 % and the bottom 10 % are excluded). NaN for a flank
-/// with fewer than three points.
+/// `column` (m); straight lines are fitted (least squares) to the left and the right flank,
+/// using only surface points between 10 % and 80 % of the pile height (the top 20 % and the
+/// bottom 10 % are excluded): each flank runs outwards from the outermost column above 80 %
+/// over contiguous columns down to 10 %. NaN for a flank with fewer than three points.
 pub fn angle_of_repose(p: &ParticleTable, floor_top: f64, column: f64) -> AngleOfRepose {
     let mut columns: std::collections::BTreeMap<i64, f64> = Default::default();
     for k in 0..p.len() {
@@ -30,7 +30,7 @@ pub fn angle_of_repose(p: &ParticleTable, floor_top: f64, column: f64) -> AngleO
             *h = h.max(v.y - floor_top);
         }
     }
-    let Some((&peak_col, &height)) =
+    let Some((_, &height)) =
         columns.iter().max_by(|a, b| a.1.partial_cmp(b.1).unwrap_or(std::cmp::Ordering::Equal))
     else {
         return AngleOfRepose { left_deg: f64::NAN, right_deg: f64::NAN, mean_deg: f64::NAN };
@@ -47,11 +47,16 @@ pub fn angle_of_repose(p: &ParticleTable, floor_top: f64, column: f64) -> AngleO
             .fold((0.0, 0.0), |(a, b), p| (a + (p.0 - mx) * (p.1 - my), b + (p.0 - mx).powi(2)));
         (sxy / sxx).abs().atan().to_degrees()
     };
-    // Walk from the peak outwards over contiguous columns until the surface drops below 10 %
-    // of the height, so that stray particles beside the pile do not count as its flank.
-    let flank = |step: i64| -> Vec<(f64, f64)> {
+    // Each flank starts at the outermost column reaching 80 % of the height (so the top 20 %,
+    // including a flat or cratered top, is left out) and runs outwards over contiguous columns
+    // until the surface drops below 10 % of the height (stray particles beside the pile and
+    // the runout layer are left out too).
+    let high: Vec<i64> =
+        columns.iter().filter(|(_, h)| **h >= 0.8 * height).map(|(c, _)| *c).collect();
+    let (first_high, last_high) = (high[0], high[high.len() - 1]);
+    let flank = |start: i64, step: i64| -> Vec<(f64, f64)> {
         let mut points = Vec::new();
-        let mut c = peak_col + step;
+        let mut c = start + step;
         while let Some(&h) = columns.get(&c) {
             if h < 0.1 * height {
                 break;
@@ -63,7 +68,7 @@ pub fn angle_of_repose(p: &ParticleTable, floor_top: f64, column: f64) -> AngleO
         }
         points
     };
-    let (left, right) = (flank(-1), flank(1));
+    let (left, right) = (flank(first_high, -1), flank(last_high, 1));
     let (l, r) = (fit(left), fit(right));
     AngleOfRepose { left_deg: l, right_deg: r, mean_deg: 0.5 * (l + r) }
 }
@@ -91,6 +96,15 @@ mod tests {
                 p.vertices_y.push(vy);
             }
             p.vertex_offsets.push(p.vertices_x.len() as u32);
+        }
+        // A crater at the apex (columns near x = 0 lowered to 75 %) must not bend the flanks.
+        let peak = 0.4 * slope;
+        for k in 0..p.len() {
+            for v in p.vertex_offsets[k] as usize..p.vertex_offsets[k + 1] as usize {
+                if p.vertices_x[v].abs() < 0.03 && p.vertices_y[v] > 0.76 * peak {
+                    p.vertices_y[v] = 0.75 * peak;
+                }
+            }
         }
         // A stray particle lying beside the pile must not flatten the right flank.
         p.id.push(p.id.len() as u32);

@@ -381,3 +381,37 @@ fn particles_below_the_floor_are_removed_and_counted() {
     assert_eq!(st.particles.id, vec![0]);
     sim.step().unwrap();
 }
+
+#[test]
+fn a_particle_leaving_the_domain_upwards_fails_the_job() {
+    let mut p = params(1e-5);
+    p.integrator.ceiling = 0.2;
+    let mut sim = sim_with_gravity(9.81, p, 1);
+    let poly = random_polygon(&mut SimRng::from_seed_u64(1), &ShapeParams::default());
+    sim.add_particle(&poly, vec2(0.0, 0.1), 0.0, vec2(0.0, 50.0), 0.0, false).unwrap();
+    let err = (0..10_000).find_map(|_| sim.step().err()).expect("the escape was not caught");
+    assert!(matches!(err, EngineError::Escaped { id: 0, .. }), "{err}");
+}
+
+/// Regression guard: inserting or removing a far-away particle must not disturb the contact
+/// history (springs and previous areas) of the others — losing it would kick the pile at every
+/// insertion.
+#[test]
+fn contact_history_survives_insertion_and_removal_elsewhere() {
+    let mut a = settled_column(30, 1, 20_000);
+    let mut b = settled_column(30, 1, 20_000);
+    let poly = random_polygon(&mut SimRng::from_seed_u64(99), &ShapeParams::default());
+    b.add_particle(&poly, vec2(0.0, 1.0), 0.0, Vec2::zeros(), 0.0, false).unwrap();
+    for _ in 0..500 {
+        a.step().unwrap();
+        b.step().unwrap();
+    }
+    b.remove_below(0.5 - 1e9); // nothing
+    let far = b.state_view().particles.len() - 1;
+    assert!(b.state_view().particles.gear[0][far][1] > 0.5);
+    let (sa, sb) = (a.state().clone(), b.state().clone());
+    assert!(!sa.contacts.is_empty());
+    assert_eq!(sa.contacts, sb.contacts, "history changed by a far-away insertion");
+    let n = sa.particles.len();
+    assert_eq!(sa.particles.gear[0][..n], sb.particles.gear[0][..n]);
+}

@@ -8,14 +8,19 @@ use std::time::Duration;
 use sandpile::engine::EngineError;
 use sandpile::model::snapshot::StateSnapshot;
 use sandpile::protocol::params::ProtocolKind;
-use sandpile::protocol::{run_job, JobControl, JobError, JobSpec, RecordedState, StateSink};
+use sandpile::protocol::{
+    run_job, JobControl, JobError, JobSpec, Phase, Progress, RecordedState, StateSink,
+};
 use sandpile::store::CheckpointStore;
 
 /// A small pile: Δt = 5e-6 s (see the README on the rotational stability limit), fast pouring.
 pub fn small_spec(protocol: ProtocolKind, particles: u32) -> JobSpec {
     let mut spec = JobSpec { protocol, particles, seed: 7, ..Default::default() };
     spec.integrator.dt = 5e-6;
-    spec.pour.insertion_rate = 400.0;
+    // A funnel three diameters wide with a slight outflow speed sustains 100 particles/s.
+    spec.pour.insertion_rate = 100.0;
+    spec.pour.source_width = 3.0;
+    spec.pour.initial_speed = 0.2;
     spec.relaxation.ramp_time = 0.2;
     spec.rest.max_time = 5.0;
     spec
@@ -36,6 +41,16 @@ pub fn run(
     store: Option<&CheckpointStore>,
     abort: Option<u64>,
 ) -> Result<Vec<RecordedState>, JobError> {
+    run_with_interval(spec, store, abort, Duration::from_millis(200)).map(|(states, _)| states)
+}
+
+/// Runs a job; returns its recorded states and warnings.
+pub fn run_with_interval(
+    spec: &JobSpec,
+    store: Option<&CheckpointStore>,
+    abort: Option<u64>,
+    interval: Duration,
+) -> Result<(Vec<RecordedState>, Vec<String>), JobError> {
     let cancel = AtomicBool::new(false);
     let mut sink = Collect::default();
     let verbose = std::env::var_os("SANDPILE_TEST_PROGRESS").is_some();
@@ -49,14 +64,14 @@ pub fn run(
         JobControl {
             threads: 1,
             checkpoints: store,
-            checkpoint_interval: Duration::from_millis(200),
+            checkpoint_interval: interval,
             cancel: &cancel,
             progress: &mut progress,
             sink: &mut sink,
             abort_at_step: abort,
         },
-    )?;
-    Ok(sink.0)
+    )
+    .map(|out| (sink.0, out.warnings))
 }
 
 fn point_pile() -> &'static Vec<RecordedState> {
@@ -92,7 +107,8 @@ fn check_pile(states: &[RecordedState], label: &str) {
     let pre = &states[0];
     let p = &pre.snapshot.particles;
     let movable = p.fixed.iter().filter(|f| !**f).count();
-    assert!((280..=300).contains(&movable), "{label}: {movable} particles in the pile");
+    // The line source spills particles off the floor edges while the pile settles.
+    assert!((240..=300).contains(&movable), "{label}: {movable} particles in the pile");
     let a = pre.angle;
     eprintln!(
         "{label}: angle of repose left {:.1}° right {:.1}° mean {:.1}°",
@@ -144,44 +160,99 @@ fn bits(s: &StateSnapshot) -> Vec<u64> {
         .collect()
 }
 
+/// First step at which each phase was reported, from an uninterrupted run.
+fn phase_starts(spec: &JobSpec) -> (Vec<RecordedState>, Vec<(Phase, u64)>) {
+    let cancel = AtomicBool::new(false);
+    let mut sink = Collect::default();
+    let mut starts: Vec<(Phase, u64)> = Vec::new();
+    let mut progress = |p: &Progress| {
+        if starts.last().is_none_or(|(phase, _)| *phase != p.phase) {
+            starts.push((p.phase, p.steps));
+        }
+    };
+    let ctl = JobControl {
+        threads: 1,
+        checkpoints: None,
+        checkpoint_interval: Duration::from_secs(3600),
+        cancel: &cancel,
+        progress: &mut progress,
+        sink: &mut sink,
+        abort_at_step: None,
+    };
+    run_job(spec, ctl).unwrap();
+    (sink.0, starts)
+}
+
 #[test]
 fn a_job_killed_and_resumed_ends_bit_identical() {
-    let spec = small_spec(ProtocolKind::PointSource, 120);
-    let reference = run(&spec, None, None).unwrap();
+    let mut spec = small_spec(ProtocolKind::PointSource, 120);
+    // Bit identity, not rest, is under test here: a loose rest criterion keeps it short.
+    spec.rest.kinetic_energy_factor = 1e-5;
+    let (reference, starts) = phase_starts(&spec);
+    let start_of =
+        |phase: Phase| starts.iter().find(|(p, _)| *p == phase).map(|(_, s)| *s).unwrap();
+    let (settle, ramp, relax) =
+        (start_of(Phase::Settling), start_of(Phase::Ramping), start_of(Phase::Relaxing));
+    // Kill it mid-pour, mid-settling, mid-ramp and mid-relaxation, each time resuming from the
+    // last checkpoint (written every 100 steps here, so each kill loses some steps).
+    let kills = [settle / 2 + 37, (settle + ramp) / 2 + 11, (ramp + relax) / 2 + 3, relax + 1_234];
     let dir = tempfile::tempdir().unwrap();
     let store = CheckpointStore::new(dir.path());
-    // Kill it mid-pour, then mid-settling/relaxation, each time resuming from the last
-    // checkpoint (which is written every 0.2 s of wall time and at phase boundaries).
-    let mut last = None;
-    for abort in [20_000u64, 60_000, 90_000, 120_000, u64::MAX] {
-        match run(&spec, Some(&store), Some(abort)) {
-            Err(JobError::Aborted) => continue,
-            Ok(states) => {
-                last = Some(states);
-                break;
-            }
-            Err(e) => panic!("{e}"),
+    // One sink across all processes: a state recorded before a kill stays recorded (as its
+    // files would on disk) and may be recorded again after resuming from an earlier checkpoint.
+    let mut sink = Collect::default();
+    let cancel = AtomicBool::new(false);
+    for kill in kills.iter().copied().map(Some).chain([None]) {
+        let mut progress = |_: &Progress| {};
+        let ctl = JobControl {
+            threads: 1,
+            checkpoints: Some(&store),
+            checkpoint_interval: Duration::from_millis(1),
+            cancel: &cancel,
+            progress: &mut progress,
+            sink: &mut sink,
+            abort_at_step: kill,
+        };
+        match (run_job(&spec, ctl), kill) {
+            (Err(JobError::Aborted), Some(_)) | (Ok(_), None) => {}
+            (other, _) => panic!("kill at {kill:?}: unexpected outcome {:?}", other.map(|_| ())),
         }
     }
-    let resumed = last.expect("the job finished");
-    let final_ref = reference.last().unwrap();
-    let final_res = resumed.last().unwrap();
-    assert_eq!(final_ref.name, final_res.name);
-    assert!(bits(&final_ref.snapshot) == bits(&final_res.snapshot), "resumed run differs");
+    for a in &reference {
+        let copies: Vec<&RecordedState> = sink.0.iter().filter(|b| b.name == a.name).collect();
+        assert!(!copies.is_empty(), "state {} never recorded", a.name);
+        for b in copies {
+            assert!(
+                bits(&a.snapshot) == bits(&b.snapshot),
+                "state {} differs after resuming",
+                a.name
+            );
+        }
+    }
 }
 
 #[test]
 fn a_truncated_checkpoint_is_detected_and_reported() {
-    let spec = small_spec(ProtocolKind::PointSource, 40);
+    let mut spec = small_spec(ProtocolKind::PointSource, 40);
+    spec.rest.kinetic_energy_factor = 1e-5;
     let dir = tempfile::tempdir().unwrap();
     let store = CheckpointStore::new(dir.path());
-    assert!(matches!(run(&spec, Some(&store), Some(5_000)), Err(JobError::Aborted)));
+    // A zero interval checkpoints at every check (each 100 steps), so two generations exist.
+    let every = Duration::ZERO;
+    assert!(matches!(
+        run_with_interval(&spec, Some(&store), Some(5_000), every),
+        Err(JobError::Aborted)
+    ));
     let latest = store.latest_path();
     let bytes = std::fs::read(&latest).unwrap();
     std::fs::write(&latest, &bytes[..bytes.len() / 2]).unwrap();
-    let loaded = store.load().unwrap().expect("falls back to the previous checkpoint");
-    assert!(!loaded.warnings.is_empty(), "no warning about the truncated checkpoint");
-    assert!(loaded.warnings.iter().any(|w| w.contains("checkpoint")), "{:?}", loaded.warnings);
+    // The job notices, says so, resumes from the previous checkpoint and finishes.
+    let (states, warnings) = run_with_interval(&spec, Some(&store), None, every).unwrap();
+    assert_eq!(states.last().unwrap().name, "post");
+    assert!(
+        warnings.iter().any(|w| w.contains("checkpoint.bin")),
+        "no warning names the truncated checkpoint: {warnings:?}"
+    );
 }
 
 #[test]
