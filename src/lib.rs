@@ -12,5 +12,6 @@ pub mod math;
 pub mod model;
 pub mod protocol;
 pub mod report;
+pub mod slurm;
 pub mod store;
 pub mod study;
