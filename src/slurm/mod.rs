@@ -108,8 +108,18 @@ impl Default for SlurmOptions {
 }
 
 /// `sbatch` options that the generated scripts set themselves: `extra` may not override them.
-const RESERVED: &[&str] =
-    &["--array", "-a", "--dependency", "-d", "--wrap", "--parsable", "--output", "-o", "--error", "-e"];
+const RESERVED: &[&str] = &[
+    "--array",
+    "-a",
+    "--dependency",
+    "-d",
+    "--wrap",
+    "--parsable",
+    "--output",
+    "-o",
+    "--error",
+    "-e",
+];
 
 impl SlurmOptions {
     /// Refuses values that Slurm would reject or that would break the scripts: empty or
@@ -136,7 +146,10 @@ impl SlurmOptions {
         }
         if let Some(t) = &self.time {
             if !is_slurm_time(t) {
-                return bad("--time", format!("{t:?} is not a Slurm time (HH:MM:SS, D-HH:MM, ...)"));
+                return bad(
+                    "--time",
+                    format!("{t:?} is not a Slurm time (HH:MM:SS, D-HH:MM, ...)"),
+                );
             }
         }
         if let Some(m) = &self.mem {
@@ -163,7 +176,8 @@ impl SlurmOptions {
                 continue; // the value of the option before it
             }
             let name = token.split('=').next().unwrap_or_default();
-            let short = !token.starts_with("--") && token.get(..2).is_some_and(|s| RESERVED.contains(&s));
+            let short =
+                !token.starts_with("--") && token.get(..2).is_some_and(|s| RESERVED.contains(&s));
             if RESERVED.contains(&name) || short {
                 return bad("--extra", format!("{name} is set by the generated scripts"));
             }
@@ -264,7 +278,10 @@ pub fn split_extra(s: &str) -> Result<Vec<String>> {
 }
 
 fn unterminated(what: &str) -> SlurmError {
-    SlurmError::InvalidOption { option: "--extra".to_owned(), reason: format!("unterminated {what}") }
+    SlurmError::InvalidOption {
+        option: "--extra".to_owned(),
+        reason: format!("unterminated {what}"),
+    }
 }
 
 /// `<output>/slurm`: where the scripts and the submission record go.
@@ -350,8 +367,9 @@ pub fn array_script(
         s,
         "#\n# Written by sandpile for `study slurm`: {n} task(s); task T runs manifest job JOBS[T].\n\
          # Submit with: sbatch --parsable {}\n\
-         # The study process replaces this shell (exec), so --signal=B:USR1 reaches it: it\n\
-         # checkpoints and exits non-zero, and the job stays pending for the next submission.",
+         # The study process replaces this shell (exec), so it receives the batch shell's\n\
+         # signals itself (SIGUSR1 before the time limit, SIGTERM on pre-emption or scancel):\n\
+         # it checkpoints and exits non-zero, and its job is left for the next submission.",
         sh_quote(&array_script_path(output).to_string_lossy())
     )
     .unwrap();
@@ -801,7 +819,8 @@ mod tests {
         );
         // Every #SBATCH line comes before the first command: sbatch stops reading at it.
         let first_cmd = s.lines().position(|l| !l.starts_with('#') && !l.is_empty()).unwrap();
-        let last_directive = s.lines().rposition(|l| l.starts_with("#SBATCH")).unwrap();
+        let lines: Vec<&str> = s.lines().collect();
+        let last_directive = lines.iter().rposition(|l| l.starts_with("#SBATCH")).unwrap();
         assert!(last_directive < first_cmd);
     }
 
@@ -840,7 +859,7 @@ mod tests {
         );
         let no_signal = SlurmOptions { signal_lead_secs: 0, ..opts() };
         let s = array_script(&no_signal, p("/m"), p("/x"), p("/o"), &[0]);
-        assert!(!s.contains("--signal"), "{s}");
+        assert!(!s.contains("#SBATCH --signal"), "{s}");
         assert!(s.contains("--array=0-0\n"));
     }
 
@@ -887,7 +906,9 @@ mod tests {
         assert!(!s.contains("afterok"));
         let s = reducer_script(&opts(), p("/m"), p("/x"), p("/o"), None);
         assert!(!s.contains("#SBATCH --dependency"), "{s}");
-        assert!(s.contains("sbatch --parsable --dependency=afterany:<array job id> /o/slurm/reduce.sh"));
+        assert!(
+            s.contains("sbatch --parsable --dependency=afterany:<array job id> /o/slurm/reduce.sh")
+        );
     }
 
     #[test]
@@ -905,8 +926,10 @@ mod tests {
         assert_eq!(parse_sbatch_job_id("4567;cluster-a\n").unwrap(), 4567);
         assert_eq!(parse_sbatch_job_id("Submitted batch job 89\n").unwrap(), 89);
         assert_eq!(
-            parse_sbatch_job_id("sbatch: warning: something\nSubmitted batch job 90 on cluster c\n")
-                .unwrap(),
+            parse_sbatch_job_id(
+                "sbatch: warning: something\nSubmitted batch job 90 on cluster c\n"
+            )
+            .unwrap(),
             90
         );
         for bad in ["", "\n", "error", "12a", "Submitted batch job\n", "99999999999999999999999"] {
@@ -978,7 +1001,8 @@ mod tests {
 
     #[test]
     fn job_state_round_trip() {
-        for s in ["PENDING", "RUNNING", "COMPLETED", "FAILED", "TIMEOUT", "CANCELLED", "NODE_FAIL"] {
+        for s in ["PENDING", "RUNNING", "COMPLETED", "FAILED", "TIMEOUT", "CANCELLED", "NODE_FAIL"]
+        {
             assert_eq!(JobState::parse(s).to_string(), s);
         }
         assert_eq!(JobState::parse("PD"), JobState::Pending);
@@ -1040,10 +1064,10 @@ mod tests {
     fn split_extra_like_a_shell() {
         assert_eq!(split_extra("").unwrap(), Vec::<String>::new());
         assert_eq!(split_extra("  --a  b\t--c=d ").unwrap(), ["--a", "b", "--c=d"]);
-        assert_eq!(split_extra(r#"--x='a b' --y="c \"d\" \\ \n""#).unwrap(), [
-            "--x=a b",
-            r#"--y=c "d" \ \n"#
-        ]);
+        assert_eq!(
+            split_extra(r#"--x='a b' --y="c \"d\" \\ \n""#).unwrap(),
+            ["--x=a b", r#"--y=c "d" \ \n"#]
+        );
         assert_eq!(split_extra(r"a\ b ''").unwrap(), ["a b", ""]);
         assert_eq!(split_extra("--q=$HOME").unwrap(), ["--q=$HOME"]);
         for bad in ["'x", "\"x", "x\\", "\"x\\"] {
@@ -1134,11 +1158,13 @@ mod tests {
                 .map(|(k, v)| (k, v.to_owned()))
         };
         let e = env("1");
-        let (rc, text) = run_script(&s, &e.iter().map(|(k, v)| (*k, v.as_str())).collect::<Vec<_>>());
+        let (rc, text) =
+            run_script(&s, &e.iter().map(|(k, v)| (*k, v.as_str())).collect::<Vec<_>>());
         assert_eq!(rc, 0, "{text}");
         assert!(text.contains("runs job 17"), "{text}");
         let logged = std::fs::read_to_string(&log).unwrap();
-        let want = format!("run|{}|--output|{}|--job-index|17|\n", manifest.display(), output.display());
+        let want =
+            format!("run|{}|--output|{}|--job-index|17|\n", manifest.display(), output.display());
         assert_eq!(logged, want);
         // The study's exit code is the task's.
         let e = env("2");
@@ -1163,8 +1189,12 @@ mod tests {
         let log = d.path().join("log");
         let s = reducer_script(&opts(), p("/m.json"), &exe, p("/o"), Some(5));
         let log_s = log.to_str().unwrap();
-        let cases = [("", 0, "every job done"), ("status:1", 1, "failed or not done"),
-            ("reduce:4", 4, "study reduce failed"), ("status:1 reduce:4", 4, "study reduce failed")];
+        let cases = [
+            ("", 0, "every job done"),
+            ("status:1", 1, "failed or not done"),
+            ("reduce:4", 4, "study reduce failed"),
+            ("status:1 reduce:4", 4, "study reduce failed"),
+        ];
         for (fail, want_rc, want_text) in cases {
             std::fs::write(&log, "").unwrap();
             let (rc, text) = run_script(&s, &[("FAKE_LOG", log_s), ("FAKE_FAIL", fail)]);
@@ -1204,8 +1234,11 @@ mod tests {
         };
         o.validate().unwrap();
         let jobs = [5, 6, 7];
-        std::fs::write(array_script_path(&output), array_script(&o, &manifest, &exe, &output, &jobs))
-            .unwrap();
+        std::fs::write(
+            array_script_path(&output),
+            array_script(&o, &manifest, &exe, &output, &jobs),
+        )
+        .unwrap();
         let submit = |script: PathBuf, after: Option<u64>, fail: &str| {
             let out = Command::new(&sbatch)
                 .args(sbatch_args(&script, after))
@@ -1218,10 +1251,14 @@ mod tests {
         };
         // Every task fails `run` with 3: outcomes are checked in the reducer via status.
         let array = submit(array_script_path(&output), None, "run:3 status:1");
-        std::fs::write(reducer_script_path(&output), reducer_script(&o, &manifest, &exe, &output, None))
-            .unwrap();
+        std::fs::write(
+            reducer_script_path(&output),
+            reducer_script(&o, &manifest, &exe, &output, None),
+        )
+        .unwrap();
         let reducer = submit(reducer_script_path(&output), Some(array), "run:3 status:1");
-        let sub = Submission { array_job_id: array, reducer_job_id: reducer, job_indices: jobs.to_vec() };
+        let sub =
+            Submission { array_job_id: array, reducer_job_id: reducer, job_indices: jobs.to_vec() };
         let t0 = std::time::Instant::now();
         loop {
             let out = Command::new(&squeue).args(squeue_args()).output().unwrap();
@@ -1249,13 +1286,14 @@ mod tests {
             ]
         );
         let logs = logs_dir(&output);
-        for t in 0..3 {
+        for (t, job) in jobs.iter().enumerate() {
             let text = std::fs::read_to_string(logs.join(format!("{array}_{t}.out"))).unwrap();
-            assert!(text.contains(&format!("runs job {}", jobs[t])), "{text}");
+            assert!(text.contains(&format!("runs job {job}")), "{text}");
         }
         let err = std::fs::read_to_string(logs.join(format!("reduce_{reducer}.err"))).unwrap();
         assert!(err.contains("some job is failed or not done"), "{err}");
-        let show = Command::new("scontrol").args(["-o", "show", "job", &reducer.to_string()]).output();
+        let show =
+            Command::new("scontrol").args(["-o", "show", "job", &reducer.to_string()]).output();
         if let Ok(show) = show {
             let text = String::from_utf8_lossy(&show.stdout);
             assert!(text.contains("JobState=FAILED") && text.contains("ExitCode=1:0"), "{text}");
