@@ -1208,6 +1208,70 @@ mod tests {
         }
     }
 
+    /// On a real Slurm, slow (up to a minute: Slurm checks time limits every 30 s or so):
+    /// `--signal=B:USR1@<lead>` reaches the study process itself through the script's `exec`,
+    /// and the task ends with the study's exit code.
+    #[test]
+    #[ignore = "needs a running Slurm: SLURM_CONF from ci/slurm-up.sh; takes up to a minute"]
+    fn signal_reaches_study_on_real_slurm() {
+        let path = std::env::var_os("PATH");
+        let sbatch = find_executable("sbatch", path.as_deref()).unwrap();
+        assert!(std::env::var_os("SLURM_CONF").is_some(), "SLURM_CONF not set");
+        let base = std::env::var_os("SLURM_TEST_DIR").map(PathBuf::from);
+        let d = tempfile::tempdir_in(base.unwrap_or_else(std::env::temp_dir)).unwrap();
+        let exe = d.path().join("study");
+        let log = d.path().join("calls");
+        // Checkpoints on SIGUSR1 (here: writes a line) and exits non-zero, as the study does.
+        std::fs::write(
+            &exe,
+            "#!/bin/bash\n\
+             trap 'echo \"USR1 in pid $$\" >> \"$FAKE_LOG\"; exit 5' USR1\n\
+             echo \"started pid $$\" >> \"$FAKE_LOG\"\n\
+             while :; do sleep 1 & wait $!; done\n",
+        )
+        .unwrap();
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&exe, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let output = d.path().join("out");
+        std::fs::create_dir_all(logs_dir(&output)).unwrap();
+        // Time limit 2 min, signal 115 s before it: due 5 s after the start.
+        let o = SlurmOptions { time: Some("2".into()), signal_lead_secs: 115, ..opts() };
+        let script = array_script_path(&output);
+        std::fs::write(&script, array_script(&o, p("/m.json"), &exe, &output, &[0])).unwrap();
+        let out =
+            Command::new(&sbatch).args(sbatch_args(&script, None)).env("FAKE_LOG", &log).output();
+        let out = out.unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let array = parse_sbatch_job_id(&String::from_utf8_lossy(&out.stdout)).unwrap();
+        let t0 = std::time::Instant::now();
+        let calls = loop {
+            let calls = std::fs::read_to_string(&log).unwrap_or_default();
+            if calls.contains("USR1") {
+                break calls;
+            }
+            assert!(t0.elapsed().as_secs() < 110, "no SIGUSR1 within 110 s: {calls:?}");
+            std::thread::sleep(std::time::Duration::from_millis(300));
+        };
+        let pid = |what: &str| -> String {
+            let line = calls.lines().find(|l| l.starts_with(what)).unwrap();
+            line.rsplit(' ').next().unwrap().to_owned()
+        };
+        assert_eq!(pid("started"), pid("USR1"), "{calls}");
+        eprintln!("SIGUSR1 after {:.1} s", t0.elapsed().as_secs_f64());
+        // The task's state: FAILED with the study's exit code 5, well before the limit.
+        let job = format!("{array}_0");
+        loop {
+            let show = Command::new("scontrol").args(["-o", "show", "job", &job]).output().unwrap();
+            let text = String::from_utf8_lossy(&show.stdout).into_owned();
+            if text.contains("JobState=FAILED") {
+                assert!(text.contains("ExitCode=5:0"), "{text}");
+                break;
+            }
+            assert!(t0.elapsed().as_secs() < 115, "{text}");
+            std::thread::sleep(std::time::Duration::from_millis(300));
+        }
+    }
+
     /// On a real Slurm: `SLURM_CONF=... cargo test --release --lib slurm -- --ignored` with a
     /// cluster from `ci/slurm-up.sh` (as `ci/slurm-smoke.sh` does). Submits a generated array
     /// (one task failing) and reducer, waits, and checks the logs and the recorded calls.
