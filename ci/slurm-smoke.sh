@@ -2,7 +2,11 @@
 # Smoke test of the single-node Slurm test cluster: up, a 3-task job array, a reducer that
 # depends on it with afterany, bounded wait, checks on the files they wrote, down.
 #
-#   bash ci/slurm-smoke.sh
+#   bash ci/slurm-smoke.sh [--generator]
+#
+# With --generator, also runs the Rust tests of src/slurm that need a real Slurm (ignored by
+# default: `cargo test --release --lib slurm -- --ignored`) on the same cluster: generated array
+# and reducer scripts submitted with sbatch, squeue parsed, --signal=B:USR1 delivered.
 #
 # Exit codes: 0 pass; 77 this machine cannot run Slurm (skipped, with the reason printed);
 # anything else: failure. Outcomes are checked through files, not through Slurm: squeue
@@ -11,6 +15,15 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 WAIT=${SLURM_SMOKE_TIMEOUT:-120}
+GENERATOR=0
+case ${1:-} in
+'') ;;
+--generator) GENERATOR=1 ;;
+*)
+    echo "usage: $0 [--generator]" >&2
+    exit 2
+    ;;
+esac
 now() { date +%s.%N; }
 since() { awk -v a="$1" -v b="$(now)" 'BEGIN { printf "%.1f", b - a }'; }
 log() { echo "slurm-smoke: $*" >&2; }
@@ -112,11 +125,22 @@ for f in "$W"/*.err; do
     fi
 done
 
-t_total=$(since "$t0")
-if [[ $fail == 0 ]]; then
-    log "array + reducer finished in ${t_jobs} s after submit; cluster up ${t_up} s; total ${t_total} s (before down)"
-    echo "slurm-smoke: 1 passed, 0 failed"
-else
-    echo "slurm-smoke: 0 passed, 1 failed"
-    exit 1
+passed=0
+failed=0
+if [[ $fail == 0 ]]; then passed=$((passed + 1)); else failed=$((failed + 1)); fi
+log "array + reducer finished in ${t_jobs} s after submit; cluster up ${t_up} s"
+
+if [[ $GENERATOR == 1 ]]; then
+    t2=$(now)
+    if cargo test --release --lib slurm -- --ignored --test-threads=2 >&2; then
+        passed=$((passed + 1))
+    else
+        log "FAIL: the real-Slurm tests of src/slurm"
+        failed=$((failed + 1))
+    fi
+    log "generator tests on Slurm: $(since "$t2") s (cargo build included)"
 fi
+
+log "total $(since "$t0") s (before down)"
+echo "slurm-smoke: $passed passed, $failed failed"
+[[ $failed == 0 ]]
