@@ -118,12 +118,26 @@ dump_logs() {
         tail -n 25 "$f" >&2
     done
 }
+# On failure, stop whatever this run started (a caller's trap only exists once this script has
+# succeeded), unless SLURM_UP_KEEP=1 asks to keep the directory and daemons for inspection.
 fail() {
     log "error: $*"
     dump_logs
-    log "the cluster directory $DIR is left for inspection; stop with: bash ci/slurm-down.sh $DIR"
+    if [[ ${SLURM_UP_KEEP:-0} == 1 ]]; then
+        log "SLURM_UP_KEEP=1: $DIR left as is; stop with: bash ci/slurm-down.sh $DIR"
+    else
+        bash "$(dirname "${BASH_SOURCE[0]}")/slurm-down.sh" "$DIR" || true
+    fi
     exit 1
 }
+
+# slurmctld and slurmd listen on Slurm's default ports: one test cluster per machine.
+port_busy() { (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null; }
+for d in slurmctld:6817 slurmd:6818; do
+    if ! alive "$(pid_of "$DIR/pids/${d%:*}.pid")" && port_busy "${d#*:}"; then
+        fail "port ${d#*:} is already in use (another Slurm on this machine?); ${d%:*} cannot start"
+    fi
+done
 
 # ---------------------------------------------------------------------------------------------
 # munge.
@@ -213,8 +227,6 @@ export SLURM_CONF=$CONF
 
 # ---------------------------------------------------------------------------------------------
 # slurmctld and slurmd, in the foreground of a background session so the pid is theirs.
-port_busy() { (exec 3<>"/dev/tcp/127.0.0.1/$1") 2>/dev/null; }
-
 start_daemon() {
     local name=$1 port=$2
     shift 2
