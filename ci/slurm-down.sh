@@ -43,6 +43,26 @@ ours() {
 
 GRACE=${SLURM_DOWN_GRACE:-15}
 status=0
+
+# Jobs still queued or running on this cluster: cancel them through its own slurmctld first, so
+# no slurmstepd or job process outlives slurmd. Only this cluster's jobs: SLURM_CONF is its file.
+conf=$DIR/etc/slurm.conf
+ctld=$(tr -dc '0-9' <"$DIR/pids/slurmctld.pid" 2>/dev/null || true)
+if [[ -s $conf ]] && alive "$ctld" && command -v squeue >/dev/null 2>&1; then
+    export SLURM_CONF=$conf
+    jobs=$(timeout 10 squeue -h -o %A 2>/dev/null | sort -u | tr '\n' ' ' || true)
+    if [[ -n ${jobs// /} ]]; then
+        log "cancelling jobs still on the cluster: $jobs"
+        # shellcheck disable=SC2086 # one id per word
+        timeout 10 scancel $jobs 2>/dev/null || true
+        # squeue lists pending, running and completing jobs by default (not cancelled ones).
+        deadline=$((SECONDS + GRACE))
+        while [[ -n $(timeout 10 squeue -h -o %A 2>/dev/null | head -c 1) ]] &&
+            ((SECONDS < deadline)); do
+            sleep 0.5
+        done
+    fi
+fi
 for name in slurmd slurmctld munged; do
     pidfile=$DIR/pids/$name.pid
     [[ -s $pidfile ]] || continue

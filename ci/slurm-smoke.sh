@@ -53,6 +53,7 @@ mkdir -p "$W"
 t1=$(now)
 # Job array: every task writes its index and where it ran, atomically (tmp then rename); task 2
 # then fails (exit 3), so the reducer below must run all the same (afterany, not afterok).
+# shellcheck disable=SC2016 # expanded by the job's shell, not here
 array_id=$(sbatch --parsable --job-name=smoke-array --array=0-2 --chdir="$W" \
     --output="$W/array_%A_%a.out" --error="$W/array_%A_%a.err" --export=ALL \
     --wrap 'echo "task $SLURM_ARRAY_TASK_ID of $SLURM_ARRAY_JOB_ID on $(hostname -s)" > task_$SLURM_ARRAY_TASK_ID.tmp && mv task_$SLURM_ARRAY_TASK_ID.tmp task_$SLURM_ARRAY_TASK_ID.txt; [ $SLURM_ARRAY_TASK_ID != 2 ] || exit 3')
@@ -62,6 +63,7 @@ array_id=${array_id%%;*}
     exit 1
 }
 # Reducer: afterany, so it runs whatever the tasks' outcome; records what it saw.
+# shellcheck disable=SC2016 # expanded by the job's shell, not here
 reduce_id=$(sbatch --parsable --job-name=smoke-reduce --dependency="afterany:$array_id" \
     --chdir="$W" --output="$W/reduce_%j.out" --error="$W/reduce_%j.err" --export=ALL \
     --wrap 'n=$(ls task_*.txt | wc -l); { echo "tasks=$n"; cat task_*.txt; } > reduce.tmp && mv reduce.tmp reduce.txt')
@@ -73,7 +75,7 @@ last=
 while :; do
     q=$(squeue -h -j "$array_id,$reduce_id" -o '%i %T %r' 2>/dev/null || true)
     if [[ $q != "$last" && -n $q ]]; then
-        echo "$q" | sed 's/^/slurm-smoke: squeue: /' >&2
+        while read -r line; do log "squeue: $line"; done <<<"$q"
         last=$q
     fi
     [[ -z $q && -s $W/reduce.txt ]] && break
