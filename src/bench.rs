@@ -86,7 +86,10 @@ pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> anyhow::Result<
     let (state, cached) = match cache.as_deref().and_then(load_cached) {
         Some(state) => (state, true),
         None => {
-            progress(&format!("building a settled heap of {} polygons (cached afterwards)", cfg.particles));
+            progress(&format!(
+                "building a settled heap of {} polygons (cached afterwards)",
+                cfg.particles
+            ));
             let state = build_settled_heap(cfg.particles, cfg.seed, cfg.threads, progress)?;
             if let Some(path) = &cache {
                 store_cached(path, &state)?;
@@ -158,10 +161,8 @@ pub fn build_settled_heap(
     let d = shape.mean_diameter;
     let mut rng = SimRng::from_seed_u64(seed);
     let polygons: Vec<Vec<Vec2>> = (0..n).map(|_| random_polygon(&mut rng, &shape)).collect();
-    let radii: Vec<f64> = polygons
-        .iter()
-        .map(|p| p.iter().map(|v| v.norm()).fold(0.0, f64::max))
-        .collect();
+    let radii: Vec<f64> =
+        polygons.iter().map(|p| p.iter().map(|v| v.norm()).fold(0.0, f64::max)).collect();
     let slope = 20f64.to_radians().tan();
     // Half-width of the base row so that the heap holds n polygons: area of a triangle of
     // half-width X and height X·slope is X²·slope, at a packing of about 0.65 circle-lattice.
@@ -183,14 +184,20 @@ pub fn build_settled_heap(
     add_floor(&mut sim, &mut rng, &shape, floor_width)?;
     for (poly, pos) in polygons.iter().zip(&positions) {
         let angle = rng.uniform_in(0.0, std::f64::consts::TAU);
-        let rotated: Vec<Vec2> = poly
-            .iter()
-            .map(|v| crate::math::rotate(*v, angle.cos(), angle.sin()))
-            .collect();
+        let rotated: Vec<Vec2> =
+            poly.iter().map(|v| crate::math::rotate(*v, angle.cos(), angle.sin())).collect();
         sim.add_particle(&rotated, *pos, 0.0, Vec2::zeros(), 0.0, false)?;
     }
-    let mass_mean: f64 = sim.state_view().particles.mass.iter().zip(&sim.state_view().particles.fixed)
-        .filter(|(_, f)| !**f).map(|(m, _)| *m).sum::<f64>() / n as f64;
+    let mass_mean: f64 = sim
+        .state_view()
+        .particles
+        .mass
+        .iter()
+        .zip(&sim.state_view().particles.fixed)
+        .filter(|(_, f)| !**f)
+        .map(|(m, _)| *m)
+        .sum::<f64>()
+        / n as f64;
     let threshold = 1e-7 * mass_mean * STANDARD_GRAVITY * d;
     let dt = sim.params().integrator.dt;
     let (hold_steps, max_steps) = ((0.02 / dt) as u64, (1.0 / dt) as u64);

@@ -80,8 +80,7 @@ impl ContactLaw {
         let delta_area = area - area_prev;
         let damping_star =
             self.normal_damping * (y / inv_m_normal).sqrt() * delta_area / (self.dt * l);
-        let damping =
-            if delta_area >= 0.0 { damping_star } else { damping_star.max(-fn_elastic) };
+        let damping = if delta_area >= 0.0 { damping_star } else { damping_star.max(-fn_elastic) };
         let fn_total = fn_elastic + damping;
 
         // Tangential: relative velocity of i with respect to j at the contact point along t.

@@ -21,10 +21,10 @@ pub fn add_floor(
     let mut count = 0;
     while x_left < 0.5 * width {
         let local = random_polygon(rng, shape);
-        let (min_x, max_x, max_y) = local.iter().fold(
-            (f64::MAX, f64::MIN, f64::MIN),
-            |(a, b, c), v| (a.min(v.x), b.max(v.x), c.max(v.y)),
-        );
+        let (min_x, max_x, max_y) =
+            local.iter().fold((f64::MAX, f64::MIN, f64::MIN), |(a, b, c), v| {
+                (a.min(v.x), b.max(v.x), c.max(v.y))
+            });
         let centre = vec2(x_left - min_x, -max_y);
         sim.add_particle(&local, centre, 0.0, Vec2::zeros(), 0.0, true)?;
         x_left += max_x - min_x;

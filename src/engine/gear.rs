@@ -92,7 +92,10 @@ mod tests {
         let p1 = (e1 / e2).log2();
         let p2 = (e2 / e3).log2();
         assert!(e1 < 1e-5, "error at dt=0.02 too large: {e1:e}");
-        assert!(p1 > 4.5 && p2 > 4.5, "observed orders {p1:.2}, {p2:.2} (errors {e1:e} {e2:e} {e3:e})");
+        assert!(
+            p1 > 4.5 && p2 > 4.5,
+            "observed orders {p1:.2}, {p2:.2} (errors {e1:e} {e2:e} {e3:e})"
+        );
     }
 
     #[test]

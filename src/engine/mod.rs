@@ -54,7 +54,9 @@ pub enum EngineError {
     Contained { inner: u32, outer: u32, time: f64 },
     #[error("particle {id} has a non-finite position at t = {time} s (the integration diverged)")]
     NonFinite { id: u32, time: f64 },
-    #[error("particle {id} escaped upwards (y = {y} m above the ceiling {ceiling} m) at t = {time} s")]
+    #[error(
+        "particle {id} escaped upwards (y = {y} m above the ceiling {ceiling} m) at t = {time} s"
+    )]
     Escaped { id: u32, y: f64, ceiling: f64, time: f64 },
     #[error(
         "time step dt = {dt:e} s is too large for the smallest particle (mass {mass:e} kg): \
@@ -270,7 +272,9 @@ impl Simulation {
     }
 
     fn check_time_step(&mut self, mass: f64) -> Result<(), EngineError> {
-        let period = 2.0 * std::f64::consts::PI * (mass / (2.0 * self.params.material.youngs_modulus)).sqrt();
+        let period = 2.0
+            * std::f64::consts::PI
+            * (mass / (2.0 * self.params.material.youngs_modulus)).sqrt();
         let dt = self.params.integrator.dt;
         let (warn, limit) = (period / 20.0, period / 10.0);
         if dt > limit {
@@ -297,9 +301,9 @@ impl Simulation {
         let gone: std::collections::BTreeSet<u32> =
             (0..p.len()).filter(|&k| remove[k]).map(|k| p.id[k]).collect();
         self.detach_memory();
-        self.state.contacts.retain(|c| {
-            !gone.contains(&((c.key >> 32) as u32)) && !gone.contains(&(c.key as u32))
-        });
+        self.state
+            .contacts
+            .retain(|c| !gone.contains(&((c.key >> 32) as u32)) && !gone.contains(&(c.key as u32)));
         self.state.particles.retain_rows(&remove);
         self.state.removed += count as u64;
         count
@@ -514,7 +518,8 @@ impl Simulation {
         if let Some(k) = s.outcome.iter().position(|o| o.status == PairStatus::Contained) {
             let (i, j) = s.list.pairs[k];
             let p = &self.state.particles;
-            let (inner, outer) = if p.area[i as usize] < p.area[j as usize] { (i, j) } else { (j, i) };
+            let (inner, outer) =
+                if p.area[i as usize] < p.area[j as usize] { (i, j) } else { (j, i) };
             return Err(EngineError::Contained {
                 inner: p.id[inner as usize],
                 outer: p.id[outer as usize],

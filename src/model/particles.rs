@@ -110,7 +110,8 @@ impl Particles {
         let mut verts = Vec::with_capacity(self.local_vertices.len());
         for (row, &gone) in remove.iter().enumerate() {
             if !gone {
-                let (a, b) = (self.vertex_offsets[row] as usize, self.vertex_offsets[row + 1] as usize);
+                let (a, b) =
+                    (self.vertex_offsets[row] as usize, self.vertex_offsets[row + 1] as usize);
                 verts.extend_from_slice(&self.local_vertices[a..b]);
                 offsets.push(verts.len() as u32);
             }

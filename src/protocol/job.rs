@@ -242,8 +242,13 @@ fn check_time_step(spec: &JobSpec, warnings: &mut Vec<String>) -> Result<(), Job
     let period = std::f64::consts::TAU * (mass / (2.0 * spec.material.youngs_modulus)).sqrt();
     let dt = spec.integrator.dt;
     if dt > period / 10.0 {
-        return Err(EngineError::UnstableTimeStep { dt, limit: period / 10.0, warn: period / 20.0, mass }
-            .into());
+        return Err(EngineError::UnstableTimeStep {
+            dt,
+            limit: period / 10.0,
+            warn: period / 20.0,
+            mass,
+        }
+        .into());
     }
     if dt > period / 20.0 {
         warnings.push(format!(
@@ -292,7 +297,10 @@ impl Runner<'_> {
         let (sum, n) = (0..p.len())
             .filter(|&k| !p.fixed[k])
             .fold((0.0, 0usize), |(s, n), k| (s + p.mass[k], n + 1));
-        self.spec.rest.kinetic_energy_factor * (sum / n.max(1) as f64) * g * self.spec.shapes.mean_diameter
+        self.spec.rest.kinetic_energy_factor
+            * (sum / n.max(1) as f64)
+            * g
+            * self.spec.shapes.mean_diameter
     }
 
     fn record(&mut self, name: &str, ctl: &mut JobControl<'_>) -> Result<(), JobError> {
@@ -347,7 +355,8 @@ impl Runner<'_> {
             let (phase, target) = match &mut self.stage {
                 Stage::Pouring(pour) => {
                     if step % interval == 0 {
-                        let present = self.sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
+                        let present =
+                            self.sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
                         if present >= spec.particles as usize {
                             self.stage = Stage::Settling { since_step: step, calm_steps: 0 };
                             self.checkpoint(&ctl)?;
@@ -355,10 +364,19 @@ impl Runner<'_> {
                             self.report(&mut ctl, Phase::Settling, None);
                             continue;
                         }
-                        attempt_insertion(&mut self.sim, &mut self.rng, spec, self.floor_width, pour)?;
+                        attempt_insertion(
+                            &mut self.sim,
+                            &mut self.rng,
+                            spec,
+                            self.floor_width,
+                            pour,
+                        )?;
                     }
                     if step as f64 * dt > spec.pour.max_time {
-                        return Err(JobError::Timeout { phase: "pouring".into(), limit: spec.pour.max_time });
+                        return Err(JobError::Timeout {
+                            phase: "pouring".into(),
+                            limit: spec.pour.max_time,
+                        });
                     }
                     (Phase::Pouring, None)
                 }
@@ -375,7 +393,10 @@ impl Runner<'_> {
                             continue;
                         }
                         if step - since > rest_limit_steps {
-                            return Err(JobError::Timeout { phase: "settling to the pre state".into(), limit: spec.rest.max_time });
+                            return Err(JobError::Timeout {
+                                phase: "settling to the pre state".into(),
+                                limit: spec.rest.max_time,
+                            });
                         }
                         self.stage = Stage::Settling { since_step: since, calm_steps: calm };
                     }
@@ -399,7 +420,8 @@ impl Runner<'_> {
                                 if t + 1 < spec.relaxation.targets.len() {
                                     let pre = self.pre.clone().expect("pre state recorded");
                                     let pre_step = pre.steps;
-                                    self.sim = Simulation::new(pre, self.params.clone(), ctl.threads);
+                                    self.sim =
+                                        Simulation::new(pre, self.params.clone(), ctl.threads);
                                     self.start_relaxation(t + 1, pre_step);
                                 } else {
                                     self.stage = Stage::Done;
@@ -410,11 +432,15 @@ impl Runner<'_> {
                             }
                             if elapsed - ramp_steps > rest_limit_steps {
                                 return Err(JobError::Timeout {
-                                    phase: format!("relaxing to '{}'", spec.relaxation.targets[t].name),
+                                    phase: format!(
+                                        "relaxing to '{}'",
+                                        spec.relaxation.targets[t].name
+                                    ),
                                     limit: spec.rest.max_time,
                                 });
                             }
-                            self.stage = Stage::Relaxing { target: t, since_step: since, calm_steps: calm };
+                            self.stage =
+                                Stage::Relaxing { target: t, since_step: since, calm_steps: calm };
                         }
                         (Phase::Relaxing, Some(t))
                     }

@@ -5,12 +5,14 @@
 //! whatever the thread count and however often it was interrupted and resumed from a
 //! checkpoint.
 
-pub mod params;
 mod job;
+pub mod params;
 mod pour;
 mod repose;
 
-pub use job::{run_job, JobControl, JobError, JobOutput, Phase, Progress, RecordedState, StateSink};
+pub use job::{
+    run_job, JobControl, JobError, JobOutput, Phase, Progress, RecordedState, StateSink,
+};
 pub use repose::{angle_of_repose, AngleOfRepose};
 
 use schemars::JsonSchema;

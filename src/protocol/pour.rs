@@ -36,7 +36,8 @@ pub struct PourState {
 pub fn default_floor_width(spec: &JobSpec) -> f64 {
     let d = spec.shapes.mean_diameter;
     let particle_area = 0.85 * std::f64::consts::FRAC_PI_4 * d * d;
-    let base = 2.0 * (spec.particles as f64 * particle_area / (0.82 * 27f64.to_radians().tan())).sqrt();
+    let base =
+        2.0 * (spec.particles as f64 * particle_area / (0.82 * 27f64.to_radians().tan())).sqrt();
     match spec.protocol {
         ProtocolKind::PointSource => 1.5 * base,
         ProtocolKind::LineSource => base,
@@ -65,10 +66,13 @@ pub fn attempt_insertion(
             let poly = random_polygon(rng, &spec.shapes);
             let angle = rng.uniform_in(0.0, std::f64::consts::TAU);
             let (c, s) = (angle.cos(), angle.sin());
-            let local: Vec<[f64; 2]> = poly.iter().map(|v| {
-                let r = rotate(*v, c, s);
-                [r.x, r.y]
-            }).collect();
+            let local: Vec<[f64; 2]> = poly
+                .iter()
+                .map(|v| {
+                    let r = rotate(*v, c, s);
+                    [r.x, r.y]
+                })
+                .collect();
             let radius = local.iter().map(|v| v[0].hypot(v[1])).fold(0.0, f64::max);
             let x = match spec.protocol {
                 ProtocolKind::PointSource => rng.uniform_in(-0.5, 0.5) * spec.pour.source_width * d,

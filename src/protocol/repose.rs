@@ -48,8 +48,11 @@ pub fn angle_of_repose(p: &ParticleTable, floor_top: f64, column: f64) -> AngleO
         (sxy / sxx).abs().atan().to_degrees()
     };
     let centre = |c: i64| (c as f64 + 0.5) * column;
-    let left: Vec<(f64, f64)> =
-        columns.range(..peak_col).filter(|(_, h)| band(**h)).map(|(c, h)| (centre(*c), *h)).collect();
+    let left: Vec<(f64, f64)> = columns
+        .range(..peak_col)
+        .filter(|(_, h)| band(**h))
+        .map(|(c, h)| (centre(*c), *h))
+        .collect();
     let right: Vec<(f64, f64)> = columns
         .range(peak_col + 1..)
         .filter(|(_, h)| band(**h))

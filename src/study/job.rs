@@ -1,0 +1,367 @@
+//! One job in its directory: lock, decide why it runs, run (or resume) the simulation while
+//! storing each recorded state, analyse, and keep `job.json` up to date at every event.
+
+use std::cell::{Cell, RefCell};
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use super::analyze::{analyze_job, ANALYSIS_DIR};
+use super::keys;
+use super::ledger::{Attempt, JobRecord, JobStatus, ProgressRecord, StageSeconds, StateRecord};
+use super::lock::JobLock;
+use super::plan::PlannedJob;
+use super::provenance::{host_name, now_rfc3339, CodeVersion};
+use crate::protocol::{run_job, JobControl, JobError, Progress, RecordedState, StateSink};
+use crate::store::{remove_stale_temporaries, write_state, CheckpointStore, StateMeta};
+
+/// Wall time between writes of `job.json` for progress alone.
+const PROGRESS_SAVE_INTERVAL: Duration = Duration::from_secs(5);
+
+/// Settings every job of a run shares.
+pub struct JobContext<'a> {
+    /// Study name (recorded in `job.json`).
+    pub study: &'a str,
+    /// Force-loop threads of the job.
+    pub threads: usize,
+    /// Wall time between checkpoints.
+    pub checkpoint_interval: Duration,
+    /// Set by Ctrl-C / SIGTERM.
+    pub cancel: &'a AtomicBool,
+    /// Tests only: see [`JobControl::abort_at_step`].
+    pub abort_at_step: Option<u64>,
+}
+
+/// Something a running job reports.
+#[derive(Debug, Clone)]
+pub enum JobEvent {
+    /// The job got its lock and starts; why it runs.
+    Started {
+        reason: String,
+    },
+    Progress(Progress),
+    /// A state was stored.
+    Recorded {
+        name: String,
+        time: f64,
+    },
+    /// The simulation is over; the analysis runs.
+    Analyzing,
+}
+
+/// How a job ended in this process.
+#[derive(Debug, Clone, PartialEq)]
+pub enum JobOutcome {
+    /// Completed now.
+    Done { wall_seconds: f64, resumed_from: Option<f64> },
+    /// Was complete already.
+    AlreadyDone,
+    /// Another live process holds the job.
+    Busy(String),
+    /// Failed (recorded in `job.json`); the reason.
+    Failed(String),
+    /// Stopped by the cancel flag after writing a checkpoint.
+    Cancelled { time: f64 },
+    /// Stopped by the test hook, leaving everything as a SIGKILL would.
+    Aborted,
+    /// Not started: the run was interrupted first.
+    NotStarted,
+}
+
+impl JobOutcome {
+    /// A one-line description.
+    pub fn describe(&self) -> String {
+        match self {
+            JobOutcome::Done { wall_seconds, resumed_from: None } => {
+                format!("done in {wall_seconds:.1} s")
+            }
+            JobOutcome::Done { wall_seconds, resumed_from: Some(t) } => {
+                format!("done in {wall_seconds:.1} s (resumed from t = {t} s)")
+            }
+            JobOutcome::AlreadyDone => "already done".into(),
+            JobOutcome::Busy(why) => format!("skipped: {why}"),
+            JobOutcome::Failed(why) => format!("FAILED: {why}"),
+            JobOutcome::Cancelled { time } => {
+                format!("cancelled at t = {time} s (checkpoint written)")
+            }
+            JobOutcome::Aborted => "aborted (test hook)".into(),
+            JobOutcome::NotStarted => "not started (interrupted)".into(),
+        }
+    }
+}
+
+/// Removes dot-temporaries left by a killed writer in the job directory and its subfolders.
+fn sweep_temporaries(dir: &Path, job: &PlannedJob) -> anyhow::Result<()> {
+    let mut dirs = vec![dir.to_owned(), dir.join(ANALYSIS_DIR)];
+    dirs.extend(super::analyze::job_state_names(&job.spec).iter().map(|n| dir.join(n)));
+    for d in dirs.iter().filter(|d| d.is_dir()) {
+        remove_stale_temporaries(d)?;
+    }
+    Ok(())
+}
+
+/// Why a job with this previous record runs again.
+fn rerun_reason(previous: Option<&JobRecord>) -> String {
+    match previous {
+        None => "new job".into(),
+        Some(r) => match r.status {
+            JobStatus::Pending => "new job".into(),
+            JobStatus::Running => "resumed after the previous process died".into(),
+            JobStatus::Interrupted => "resumed after interruption".into(),
+            JobStatus::Failed => format!(
+                "retried after failure ({})",
+                r.failure.as_deref().unwrap_or("no reason recorded")
+            ),
+            JobStatus::Done => "rerun".into(),
+        },
+    }
+}
+
+/// Stores recorded states in the job directory.
+struct DirSink<'a> {
+    dir: &'a Path,
+    job: &'a PlannedJob,
+    spec_json: String,
+    record: &'a RefCell<JobRecord>,
+    output_seconds: &'a Cell<f64>,
+    events: &'a dyn Fn(JobEvent),
+}
+
+impl StateSink for DirSink<'_> {
+    fn record(&mut self, state: &RecordedState) -> anyhow::Result<()> {
+        let clock = Instant::now();
+        let dir = self.dir.join(&state.name);
+        std::fs::create_dir_all(&dir)?;
+        remove_stale_temporaries(&dir)?;
+        let mut meta = StateMeta::for_snapshot(
+            state.name.clone(),
+            &state.snapshot,
+            self.spec_json.clone(),
+            CodeVersion::current().label(),
+        );
+        meta.extra.insert(keys::JOB_ID.into(), self.job.id.clone());
+        meta.extra.insert(keys::SEED.into(), self.job.spec.seed.to_string());
+        meta.extra.insert(keys::FLOOR_TOP.into(), format!("{:?}", state.floor_top));
+        meta.extra.insert(keys::REMOVED.into(), state.removed.to_string());
+        write_state(&dir, &state.snapshot, &meta)?;
+        {
+            let mut record = self.record.borrow_mut();
+            record.set_state(StateRecord::of(state));
+            record.write(self.dir)?;
+        }
+        self.output_seconds.set(self.output_seconds.get() + clock.elapsed().as_secs_f64());
+        (self.events)(JobEvent::Recorded { name: state.name.clone(), time: state.snapshot.time });
+        Ok(())
+    }
+}
+
+/// Text of a panic payload.
+pub(crate) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = payload.downcast_ref::<&str>() {
+        (*s).to_owned()
+    } else if let Some(s) = payload.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "unknown panic payload".to_owned()
+    }
+}
+
+/// Runs (or resumes, or skips) `job` in `dir`. Never panics on job failure: every way a job can
+/// end is an outcome, and all but [`JobOutcome::Busy`] and [`JobOutcome::Aborted`] are
+/// recorded in `job.json`.
+pub fn run_job_in_dir(
+    ctx: &JobContext<'_>,
+    job: &PlannedJob,
+    dir: &Path,
+    events: &dyn Fn(JobEvent),
+) -> JobOutcome {
+    match run_locked(ctx, job, dir, events) {
+        Ok(outcome) => outcome,
+        Err(e) => JobOutcome::Failed(format!("{e:#}")),
+    }
+}
+
+fn run_locked(
+    ctx: &JobContext<'_>,
+    job: &PlannedJob,
+    dir: &Path,
+    events: &dyn Fn(JobEvent),
+) -> anyhow::Result<JobOutcome> {
+    std::fs::create_dir_all(dir)?;
+    let lock = match JobLock::acquire(dir) {
+        Ok(lock) => lock,
+        Err(e @ super::lock::LockError::Busy { .. }) => return Ok(JobOutcome::Busy(e.to_string())),
+        Err(e) => return Err(e.into()),
+    };
+    sweep_temporaries(dir, job)?;
+    let previous = JobRecord::read(dir)?;
+    if let Some(p) = &previous {
+        if p.spec != job.spec || p.analysis_params != job.analysis {
+            anyhow::bail!(
+                "{} was written for other parameters than the plan's (use a new output \
+                 directory, or --force to move it aside)",
+                JobRecord::path(dir).display()
+            );
+        }
+        if p.status == JobStatus::Done {
+            return Ok(JobOutcome::AlreadyDone);
+        }
+    }
+    let reason = rerun_reason(previous.as_ref());
+    let mut record = previous.unwrap_or_else(|| JobRecord::new(ctx.study, job));
+    let mut warnings = Vec::new();
+    if let Some(holder) = &lock.recovered_from {
+        warnings.push(format!("recovered the stale lock of {holder}"));
+    }
+    let started = now_rfc3339();
+    record.attempts.push(Attempt {
+        number: record.attempts.len() as u32 + 1,
+        reason: reason.clone(),
+        host: host_name(),
+        pid: std::process::id(),
+        code: CodeVersion::current().clone(),
+        started: started.clone(),
+        ended: None,
+        outcome: None,
+        resumed_from: None,
+        wall_seconds: None,
+        steps: None,
+        stage_seconds: None,
+        warnings: warnings.clone(),
+    });
+    record.status = JobStatus::Running;
+    record.failure = None;
+    record.started.get_or_insert(started);
+    record.ended = None;
+    record.host = Some(host_name());
+    record.code = CodeVersion::current().clone();
+    record.write(dir)?;
+    events(JobEvent::Started { reason });
+
+    let wall = Instant::now();
+    let record = RefCell::new(record);
+    let output_seconds = Cell::new(0.0);
+    let last_save = Cell::new(Instant::now());
+    let checkpoints = CheckpointStore::new(dir);
+    let mut sink = DirSink {
+        dir,
+        job,
+        spec_json: job.spec_json(),
+        record: &record,
+        output_seconds: &output_seconds,
+        events,
+    };
+    let mut progress = |p: &Progress| {
+        let mut r = record.borrow_mut();
+        r.progress = Some(ProgressRecord::of(p, wall.elapsed().as_secs_f64()));
+        if last_save.get().elapsed() >= PROGRESS_SAVE_INTERVAL {
+            let clock = Instant::now();
+            // Progress is informative: a failed write is retried at the next report.
+            if r.write(dir).is_ok() {
+                last_save.set(Instant::now());
+            }
+            output_seconds.set(output_seconds.get() + clock.elapsed().as_secs_f64());
+        }
+        drop(r);
+        events(JobEvent::Progress(p.clone()));
+    };
+    let simulated = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        run_job(
+            &job.spec,
+            JobControl {
+                threads: ctx.threads,
+                checkpoints: Some(&checkpoints),
+                checkpoint_interval: ctx.checkpoint_interval,
+                cancel: ctx.cancel,
+                progress: &mut progress,
+                sink: &mut sink,
+                abort_at_step: ctx.abort_at_step,
+            },
+        )
+    }));
+    let mut record = record.into_inner();
+    let attempt_index = record.attempts.len() - 1;
+    let finish = |record: &mut JobRecord, status: JobStatus, outcome: String| {
+        let now = now_rfc3339();
+        record.status = status;
+        record.ended = Some(now.clone());
+        let attempt = &mut record.attempts[attempt_index];
+        attempt.ended = Some(now);
+        attempt.outcome = Some(outcome);
+        let seconds = wall.elapsed().as_secs_f64();
+        attempt.wall_seconds = Some(seconds);
+        record.wall_seconds += seconds;
+    };
+
+    let out = match simulated {
+        Ok(Ok(out)) => out,
+        Ok(Err(JobError::Aborted)) => {
+            // As a SIGKILL would leave it: no record update, lock file in place.
+            lock.abandon();
+            return Ok(JobOutcome::Aborted);
+        }
+        Ok(Err(JobError::Cancelled { time })) => {
+            let outcome = format!("cancelled at t = {time} s (checkpoint written)");
+            finish(&mut record, JobStatus::Interrupted, outcome);
+            record.write(dir)?;
+            return Ok(JobOutcome::Cancelled { time });
+        }
+        Ok(Err(e)) => {
+            let reason = format!("{:#}", anyhow::Error::from(e));
+            record.failure = Some(reason.clone());
+            finish(&mut record, JobStatus::Failed, format!("failed: {reason}"));
+            record.write(dir)?;
+            return Ok(JobOutcome::Failed(reason));
+        }
+        Err(payload) => {
+            let reason = format!("panicked: {}", panic_message(payload.as_ref()));
+            record.failure = Some(reason.clone());
+            finish(&mut record, JobStatus::Failed, format!("failed: {reason}"));
+            record.write(dir)?;
+            return Ok(JobOutcome::Failed(reason));
+        }
+    };
+
+    events(JobEvent::Analyzing);
+    let clock = Instant::now();
+    let analysis = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        analyze_job(job, dir, &job.analysis)
+    }));
+    let analysis_seconds = clock.elapsed().as_secs_f64();
+    let mut stages = StageSeconds::from_engine(&out.stage_times);
+    stages.output = output_seconds.get();
+    stages.analysis = analysis_seconds;
+    {
+        let attempt = &mut record.attempts[attempt_index];
+        attempt.resumed_from = out.resumed_from;
+        if let Some(t) = out.resumed_from {
+            attempt.reason.push_str(&format!("; resumed from checkpoint at t = {t} s"));
+        }
+        attempt.steps = Some(out.steps);
+        attempt.stage_seconds = Some(stages);
+        attempt.warnings.extend(out.warnings.iter().cloned());
+    }
+    record.steps += out.steps;
+    record.stage_seconds.add(&stages);
+    let analysis = match analysis {
+        Ok(result) => result.map_err(|e| format!("analysis failed: {e:#}")),
+        Err(payload) => Err(format!("analysis panicked: {}", panic_message(payload.as_ref()))),
+    };
+    match analysis {
+        Ok(a) => {
+            record.analysis = Some(a);
+            record.failure = None;
+            finish(&mut record, JobStatus::Done, "done".into());
+            let wall_seconds = record.attempts[attempt_index].wall_seconds.unwrap_or_default();
+            record.write(dir)?;
+            drop(lock);
+            Ok(JobOutcome::Done { wall_seconds, resumed_from: out.resumed_from })
+        }
+        Err(reason) => {
+            record.failure = Some(reason.clone());
+            finish(&mut record, JobStatus::Failed, format!("failed: {reason}"));
+            record.write(dir)?;
+            Ok(JobOutcome::Failed(reason))
+        }
+    }
+}
