@@ -23,7 +23,12 @@ fn sim_with_gravity(g: f64, params: EngineParams, threads: usize) -> Simulation 
 }
 
 fn rectangle(w: f64, h: f64) -> Vec<Vec2> {
-    vec![vec2(-w / 2.0, -h / 2.0), vec2(w / 2.0, -h / 2.0), vec2(w / 2.0, h / 2.0), vec2(-w / 2.0, h / 2.0)]
+    vec![
+        vec2(-w / 2.0, -h / 2.0),
+        vec2(w / 2.0, -h / 2.0),
+        vec2(w / 2.0, h / 2.0),
+        vec2(-w / 2.0, h / 2.0),
+    ]
 }
 
 fn rotated(poly: &[Vec2], angle: f64) -> Vec<Vec2> {
@@ -153,7 +158,12 @@ fn a_collision_conserves_linear_momentum_and_angular_momentum() {
     assert!((after.1 - before.1).abs() < 1e-12 * p_scale, "py {} -> {}", before.1, after.1);
     // Gear's corrector conserves linear momentum exactly (the correction is linear in the
     // force); angular momentum only to the integration error, which is tiny at this Δt.
-    assert!((after.2 - before.2).abs() < 1e-6 * before.2.abs().max(1e-6), "L {} -> {}", before.2, after.2);
+    assert!(
+        (after.2 - before.2).abs() < 1e-6 * before.2.abs().max(1e-6),
+        "L {} -> {}",
+        before.2,
+        after.2
+    );
 }
 
 /// Drops a square block flat onto a wide flat fixed slab from `height` (gap, m) and returns
@@ -164,9 +174,17 @@ fn drop_block(gamma: f64, height: f64) -> (f64, f64) {
     p.material.normal_damping = gamma;
     let mut sim = sim_with_gravity(9.81, p, 1);
     let side = 0.01;
-    sim.add_particle(&rectangle(0.2, 0.02), vec2(0.0, -0.01), 0.0, Vec2::zeros(), 0.0, true).unwrap();
-    sim.add_particle(&rectangle(side, side), vec2(0.0, side / 2.0 + height), 0.0, Vec2::zeros(), 0.0, false)
+    sim.add_particle(&rectangle(0.2, 0.02), vec2(0.0, -0.01), 0.0, Vec2::zeros(), 0.0, true)
         .unwrap();
+    sim.add_particle(
+        &rectangle(side, side),
+        vec2(0.0, side / 2.0 + height),
+        0.0,
+        Vec2::zeros(),
+        0.0,
+        false,
+    )
+    .unwrap();
     let mut bounced = false;
     let mut max_gap = 0.0f64;
     for _ in 0..100_000 {
@@ -190,7 +208,10 @@ fn a_dropped_block_comes_to_rest_and_rebounds_less_with_more_damping() {
     let (gap_low, ke_low) = drop_block(0.05, h);
     let (gap_mid, _) = drop_block(0.3, h);
     let (gap_high, ke_high) = drop_block(0.75, h);
-    assert!(gap_low > gap_mid && gap_mid > gap_high, "rebounds {gap_low:e} {gap_mid:e} {gap_high:e}");
+    assert!(
+        gap_low > gap_mid && gap_mid > gap_high,
+        "rebounds {gap_low:e} {gap_mid:e} {gap_high:e}"
+    );
     assert!(gap_low < h, "rebound higher than the drop: {gap_low} vs {h}");
     assert!(gap_low > 0.2 * h, "weak damping should bounce high: {gap_low}");
     // At rest after 1 s: kinetic energy far below the potential energy of the drop.
@@ -211,7 +232,8 @@ fn block_on_incline(angle_deg: f64, t1: f64, t2: f64) -> (f64, f64) {
     // Start touching with the static overlap depth m g cosα · l /(Y·side) approximately.
     let depth = 0.5 * 9.81 * a.cos() * 0.005 / (1e7 * side);
     let centre = normal * (side / 2.0 - depth);
-    sim.add_particle(&rotated(&rectangle(side, side), a), centre, 0.0, Vec2::zeros(), 0.0, false).unwrap();
+    sim.add_particle(&rotated(&rectangle(side, side), a), centre, 0.0, Vec2::zeros(), 0.0, false)
+        .unwrap();
     let mut out = (f64::NAN, f64::NAN);
     let steps = (t2 / dt).round() as usize;
     for k in 1..=steps {
@@ -258,7 +280,8 @@ fn settled_column(n: usize, threads: usize, steps: usize) -> Simulation {
     for k in 0..n {
         let poly = random_polygon(&mut rng, &shape);
         let (col, row) = ((k % per_row) as f64, (k / per_row) as f64);
-        let pos = vec2((col - 2.0) * 1.35 * d + rng.uniform_in(-0.05, 0.05) * d, (row + 0.8) * 1.35 * d);
+        let pos =
+            vec2((col - 2.0) * 1.35 * d + rng.uniform_in(-0.05, 0.05) * d, (row + 0.8) * 1.35 * d);
         sim.add_particle(&poly, pos, rng.uniform_in(0.0, 6.28), Vec2::zeros(), 0.0, false).unwrap();
     }
     for k in 0..steps {
@@ -310,7 +333,10 @@ fn a_settled_column_rests_and_the_floor_carries_its_weight() {
         }
     }
     reaction /= samples as f64;
-    assert!((reaction - weight).abs() < 1e-3 * weight, "floor reaction {reaction} vs weight {weight}");
+    assert!(
+        (reaction - weight).abs() < 1e-3 * weight,
+        "floor reaction {reaction} vs weight {weight}"
+    );
 }
 
 #[test]
@@ -347,4 +373,3 @@ fn particles_below_the_floor_are_removed_and_counted() {
     assert_eq!(st.particles.id, vec![0]);
     sim.step().unwrap();
 }
-

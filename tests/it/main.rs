@@ -3,3 +3,4 @@ mod analysis;
 mod engine;
 mod geometry;
 mod store;
+mod study;

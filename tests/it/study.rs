@@ -1,0 +1,746 @@
+//! Study orchestrator: manifest errors (file, JSON path, expected, found), the committed
+//! schema, plan determinism, locks, and tiny studies run end to end: layout, skip of done
+//! jobs, refusal of changed parameters, and resume after a kill to bit-identical Parquet files.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::OnceLock;
+use std::time::Duration;
+
+use sandpile::study::ledger::{JobRecord, JobStatus, StudyRecord};
+use sandpile::study::lock::{JobLock, LockError, LOCK_FILE};
+use sandpile::study::{
+    analyze_directory, manifest_schema_json, run_study, JobOutcome, Plan, ProgressMode,
+    RunOptions, SupersededResults,
+};
+
+fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Bad manifests
+
+/// A valid manifest to break: every case below edits it.
+const GOOD: &str = r#"{
+  "name": "t",
+  "seed": 1,
+  "defaults": { "particles": 50, "integrator": { "dt": 1e-5 } },
+  "groups": [
+    { "name": "a", "protocol": "point_source", "replicas": 2 },
+    { "name": "b", "protocol": "line_source", "replicas": 1, "pour": { "insertion_rate": 300 } }
+  ]
+}"#;
+
+/// Writes `text` to a file named `name` and loads it; returns the error text.
+fn load_error(name: &str, text: &str) -> String {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join(name);
+    std::fs::write(&file, text).unwrap();
+    match Plan::load(&file, None) {
+        Ok(_) => panic!("{name}: accepted a bad manifest:\n{text}"),
+        Err(e) => e.to_string(),
+    }
+}
+
+fn edit(from: &str, to: &str) -> String {
+    assert!(GOOD.contains(from), "{from}");
+    GOOD.replacen(from, to, 1)
+}
+
+#[test]
+fn study_good_manifest_is_accepted() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("good.json");
+    std::fs::write(&file, GOOD).unwrap();
+    let plan = Plan::load(&file, None).unwrap();
+    assert_eq!(plan.jobs.len(), 3);
+    assert_eq!(plan.output, Path::new("runs/t"));
+    let b = plan.jobs.iter().find(|j| j.group == "b").unwrap();
+    assert_eq!(b.spec.pour.insertion_rate, 300.0);
+    // Fields the group does not name keep the defaults.
+    assert_eq!(b.spec.pour.drop_height, 2.0);
+    assert_eq!(b.spec.integrator.dt, 1e-5);
+    assert_eq!(b.spec.particles, 50);
+}
+
+#[test]
+fn study_bad_manifests_name_file_path_expected_and_found() {
+    // (case, manifest text, expected fragments of the message)
+    let cases: Vec<(&str, String, Vec<&str>)> = vec![
+        (
+            "unknown_top_level_field",
+            edit(r#""seed": 1,"#, r#""seed": 1, "sed": 2,"#),
+            vec!["at `sed`", "unknown field `sed`", "expected one of `name`"],
+        ),
+        (
+            "unknown_default_field",
+            edit(r#""dt": 1e-5"#, r#""dt": 1e-5, "dtt": 1"#),
+            vec!["at `defaults.integrator.dtt`", "unknown field `dtt`", "expected one of"],
+        ),
+        (
+            "unknown_group_override_field",
+            edit(r#""insertion_rate": 300"#, r#""insertion_rat": 300"#),
+            vec!["at `groups[1].pour.insertion_rat`", "unknown field `insertion_rat`"],
+        ),
+        (
+            "wrong_type",
+            edit(r#""particles": 50"#, r#""particles": "many""#),
+            vec!["`defaults.particles`", "expected u32, found string \"many\"", "line 4"],
+        ),
+        (
+            "wrong_type_in_override",
+            edit(r#""insertion_rate": 300"#, r#""insertion_rate": "fast""#),
+            vec!["`groups[1].pour.insertion_rate`", "expected f64, found string \"fast\""],
+        ),
+        (
+            "negative_dt_in_group",
+            edit(r#""replicas": 1,"#, r#""replicas": 1, "integrator": { "dt": -1e-5 },"#),
+            vec!["`groups[1].integrator.dt`", "expected a time step dt > 0 s, found -0.00001"],
+        ),
+        (
+            "negative_friction",
+            edit(r#""particles": 50,"#, r#""particles": 50, "material": { "friction": -0.1 },"#),
+            vec!["`defaults.material.friction`", "μ ≥ 0", "found -0.1"],
+        ),
+        (
+            "zero_particles",
+            edit(r#""replicas": 2 }"#, r#""replicas": 2, "particles": 0 }"#),
+            vec!["`groups[0].particles`", "expected at least 1 particle, found 0"],
+        ),
+        (
+            "polydispersity_one",
+            edit(r#""particles": 50,"#, r#""particles": 50, "shapes": { "polydispersity": 1.0 },"#),
+            vec!["`defaults.shapes.polydispersity`", "0 ≤ p < 1", "found 1"],
+        ),
+        (
+            "two_corners",
+            edit(r#""particles": 50,"#, r#""particles": 50, "shapes": { "min_corners": 2 },"#),
+            vec!["`defaults.shapes.min_corners`", "expected at least 3 corners, found 2"],
+        ),
+        (
+            "too_many_corners",
+            edit(
+                r#""particles": 50,"#,
+                r#""particles": 50, "shapes": { "min_corners": 6, "max_corners": 17 },"#,
+            ),
+            vec!["`defaults.shapes.max_corners`", "expected at most 16 corners, found 17"],
+        ),
+        (
+            "min_above_max_corners",
+            edit(
+                r#""particles": 50,"#,
+                r#""particles": 50, "shapes": { "min_corners": 9, "max_corners": 7 },"#,
+            ),
+            vec!["`defaults.shapes.max_corners`", "expected max_corners ≥ min_corners = 9, found 7"],
+        ),
+        (
+            "zero_replicas",
+            edit(r#""replicas": 2"#, r#""replicas": 0"#),
+            vec!["`groups[0].replicas`", "expected at least 1 replica, found 0"],
+        ),
+        (
+            "negative_replicas",
+            edit(r#""replicas": 2"#, r#""replicas": -2"#),
+            vec!["`groups[0].replicas`", "expected u32, found integer `-2`"],
+        ),
+        (
+            "duplicate_group",
+            edit(r#""name": "b""#, r#""name": "a""#),
+            vec!["`groups[1].name`", "unique group name", "\"a\""],
+        ),
+        (
+            "group_name_not_a_folder",
+            edit(r#""name": "b""#, r#""name": "b/c""#),
+            vec!["`groups[1].name`", "usable as a folder name", "\"b/c\""],
+        ),
+        (
+            "unknown_protocol",
+            edit(r#""point_source""#, r#""spiral_source""#),
+            vec!["`groups[0].protocol`", "`point_source`", "found `spiral_source`"],
+        ),
+        (
+            "missing_seed",
+            edit(r#""seed": 1,"#, ""),
+            vec!["at the top level", "required field `seed`"],
+        ),
+        (
+            "syntax_error",
+            edit(r#""replicas": 1,"#, r#""replicas": 1,,"#),
+            vec!["invalid JSON", "line 7"],
+        ),
+        ("no_groups", r#"{"name": "t", "seed": 1, "groups": []}"#.into(), vec!["`groups`", "at least one group"]),
+        (
+            "factor_and_gravity",
+            edit(
+                r#""dt": 1e-5 } }"#,
+                r#""dt": 1e-5 }, "relaxation": { "targets": [ { "name": "post", "factor": 0.9, "gravity": 5 } ] } }"#,
+            ),
+            vec!["`defaults.relaxation.targets[0]`", "exactly one of `factor` and `gravity`, found both"],
+        ),
+        (
+            "target_named_pre",
+            edit(
+                r#""dt": 1e-5 } }"#,
+                r#""dt": 1e-5 }, "relaxation": { "targets": [ { "name": "pre", "factor": 0.9 } ] } }"#,
+            ),
+            vec!["`defaults.relaxation.targets[0].name`", "other than \"pre\""],
+        ),
+        (
+            "duplicate_target",
+            edit(
+                r#""replicas": 1,"#,
+                r#""replicas": 1, "relaxation": { "targets": [ { "name": "p", "factor": 0.9 }, { "name": "p", "gravity": 5 } ] },"#,
+            ),
+            vec!["`groups[1].relaxation.targets[1].name`", "unique target name"],
+        ),
+        (
+            "negative_target_gravity",
+            edit(
+                r#""dt": 1e-5 } }"#,
+                r#""dt": 1e-5 }, "relaxation": { "targets": [ { "name": "low", "gravity": -5 } ] } }"#,
+            ),
+            vec!["`defaults.relaxation.targets[0].gravity`", "expected a gravity > 0 m/s², found -5"],
+        ),
+        (
+            "bad_analysis_stride",
+            edit(r#""dt": 1e-5 } }"#, r#""dt": 1e-5 }, "analysis": { "stride_fraction": 2 } }"#),
+            vec!["`defaults.analysis.stride_fraction`", "[1/64, 1]", "found 2.0"],
+        ),
+        (
+            "trailing_text",
+            format!("{GOOD} {{}}"),
+            vec!["expected the end of the document", "line 9"],
+        ),
+    ];
+    assert!(cases.len() >= 10);
+    let mut wrong = Vec::new();
+    for (name, text, fragments) in &cases {
+        let file = format!("{name}.json");
+        let message = load_error(&file, text);
+        let missing: Vec<&str> = fragments
+            .iter()
+            .copied()
+            .chain([file.as_str()])
+            .filter(|f| !message.contains(*f))
+            .collect();
+        if !missing.is_empty() {
+            wrong.push(format!("{name}: missing {missing:?} in:\n    {message}"));
+        }
+    }
+    assert!(wrong.is_empty(), "{}", wrong.join("\n"));
+}
+
+#[test]
+fn study_all_problems_are_reported_at_once() {
+    let text = edit(
+        r#""particles": 50,"#,
+        r#""particles": 0, "material": { "friction": -1, "density": 0 },"#,
+    );
+    let message = load_error("many.json", &text);
+    assert!(message.contains("(3 problems)"), "{message}");
+    for path in ["defaults.particles", "defaults.material.friction", "defaults.material.density"] {
+        assert!(message.contains(path), "{path} missing:\n{message}");
+    }
+}
+
+#[test]
+fn study_unreadable_manifest_names_the_file() {
+    let message = Plan::load(Path::new("/nonexistent/none.json"), None).unwrap_err().to_string();
+    assert!(message.contains("/nonexistent/none.json"), "{message}");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Schema and shipped manifests
+
+#[test]
+fn study_committed_schema_is_up_to_date() {
+    let path = repo("schemas/study.schema.json");
+    let fresh = manifest_schema_json();
+    if std::env::var_os("UPDATE_SCHEMA").is_some() {
+        std::fs::write(&path, &fresh).unwrap();
+    }
+    let committed = std::fs::read_to_string(&path).unwrap_or_default();
+    assert!(
+        committed == fresh,
+        "{} is out of date: regenerate it with `cargo run --release -- schema > \
+         schemas/study.schema.json` (or UPDATE_SCHEMA=1 cargo test --release --test it study)",
+        path.display()
+    );
+    let schema: serde_json::Value = serde_json::from_str(&fresh).unwrap();
+    assert_eq!(schema["title"], "sandpile study manifest");
+    for field in ["name", "seed", "groups", "defaults", "output"] {
+        assert!(schema["properties"].get(field).is_some(), "{field}");
+    }
+}
+
+#[test]
+fn study_shipped_manifests_are_valid() {
+    let paper = Plan::load(&repo("studies/paper.json"), None).unwrap();
+    let count = |plan: &Plan, group: &str| plan.jobs.iter().filter(|j| j.group == group).count();
+    assert_eq!(paper.jobs.len(), 25);
+    assert_eq!(count(&paper, "point"), 14);
+    assert_eq!(count(&paper, "line"), 11);
+    for job in &paper.jobs {
+        assert_eq!(job.spec.particles, 6500);
+        assert_eq!(job.spec.integrator.dt, 2e-6);
+        assert_eq!(job.spec.relaxation.targets.len(), 1);
+        assert_eq!(job.spec.relaxation.targets[0].factor, Some(0.9));
+    }
+    let gravity = Plan::load(&repo("studies/gravity.json"), None).unwrap();
+    let mut built: Vec<f64> = gravity.jobs.iter().map(|j| j.spec.gravity).collect();
+    built.dedup();
+    for g in [5.0, 9.81, 20.0] {
+        assert!(built.contains(&g), "no pile built at g = {g}");
+    }
+    let changed: Vec<f64> = gravity
+        .jobs
+        .iter()
+        .filter(|j| j.spec.gravity == 9.81)
+        .flat_map(|j| j.spec.relaxation.targets.iter().filter_map(|t| t.gravity))
+        .collect();
+    assert!(changed.contains(&5.0) && changed.contains(&20.0), "{changed:?}");
+    let quick = Plan::load(&repo("studies/quick.json"), None).unwrap();
+    assert!(quick.jobs.len() <= 6);
+    assert!(count(&quick, "point") >= 1 && count(&quick, "line") >= 1);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Plan determinism
+
+#[test]
+fn study_plan_is_deterministic_and_seeds_differ() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("p.json");
+    std::fs::write(&file, GOOD).unwrap();
+    let a = Plan::load(&file, None).unwrap();
+    let b = Plan::load(&file, None).unwrap();
+    assert_eq!(a, b);
+    let ids: Vec<&str> = a.jobs.iter().map(|j| j.id.as_str()).collect();
+    let mut sorted = ids.clone();
+    sorted.sort();
+    assert_eq!(ids, sorted, "jobs are ordered by id");
+    for job in &a.jobs {
+        let (prefix, hash) = job.id.rsplit_once('-').unwrap();
+        assert_eq!(prefix, format!("{}-{:03}", job.group, job.replica));
+        assert!(hash.len() == 8 && hash.chars().all(|c| c.is_ascii_hexdigit()), "{}", job.id);
+    }
+    let seeds: std::collections::BTreeSet<u64> = a.jobs.iter().map(|j| j.spec.seed).collect();
+    assert_eq!(seeds.len(), a.jobs.len(), "every job has its own seed");
+
+    // Another parameter: other ids in that group, same seeds.
+    std::fs::write(&file, GOOD.replace("300", "301")).unwrap();
+    let c = Plan::load(&file, None).unwrap();
+    for (x, y) in a.jobs.iter().zip(&c.jobs) {
+        assert_eq!(x.spec.seed, y.spec.seed);
+        assert_eq!(x.id == y.id, x.group == "a", "{} vs {}", x.id, y.id);
+    }
+    // Another study seed: other seeds and ids.
+    std::fs::write(&file, GOOD.replace(r#""seed": 1"#, r#""seed": 2"#)).unwrap();
+    let d = Plan::load(&file, None).unwrap();
+    for (x, y) in a.jobs.iter().zip(&d.jobs) {
+        assert_ne!(x.spec.seed, y.spec.seed);
+        assert_ne!(x.id, y.id);
+    }
+    // --output overrides the manifest.
+    let e = Plan::load(&file, Some(Path::new("/tmp/elsewhere"))).unwrap();
+    assert_eq!(e.output, Path::new("/tmp/elsewhere"));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Locks
+
+#[test]
+fn study_lock_is_exclusive_and_stale_locks_are_recovered() {
+    let dir = tempfile::tempdir().unwrap();
+    let lock = JobLock::acquire(dir.path()).unwrap();
+    assert!(lock.recovered_from.is_none());
+    match JobLock::acquire(dir.path()) {
+        Err(LockError::Busy { holder: Some(h), other_host: false, .. }) => {
+            assert_eq!(h.pid, std::process::id())
+        }
+        other => panic!("expected busy, got {other:?}"),
+    }
+    assert!(JobLock::probe(dir.path()).is_some());
+    drop(lock);
+    assert!(!dir.path().join(LOCK_FILE).exists(), "released locks are removed");
+    assert!(JobLock::probe(dir.path()).is_none());
+
+    // A holder that died (file left, advisory lock gone) is recovered.
+    JobLock::acquire(dir.path()).unwrap().abandon();
+    assert!(dir.path().join(LOCK_FILE).exists());
+    assert!(JobLock::probe(dir.path()).is_none());
+    let lock = JobLock::acquire(dir.path()).unwrap();
+    assert_eq!(lock.recovered_from.as_ref().map(|h| h.pid), Some(std::process::id()));
+    drop(lock);
+
+    // A lock of another host is never taken over.
+    let line = r#"{"pid":1,"host":"elsewhere.example","started":"2026-01-01T00:00:00.000Z"}"#;
+    std::fs::write(dir.path().join(LOCK_FILE), line).unwrap();
+    match JobLock::acquire(dir.path()) {
+        Err(e @ LockError::Busy { other_host: true, .. }) => {
+            assert!(e.to_string().contains("elsewhere.example"), "{e}")
+        }
+        other => panic!("expected busy, got {other:?}"),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Tiny studies end to end
+
+/// One point-source pile of 60 particles at Δt = 1e-5 s, quick to settle.
+fn tiny_manifest(insertion_rate: f64) -> String {
+    format!(
+        r#"{{
+  "name": "tiny",
+  "seed": 7,
+  "defaults": {{
+    "particles": 60,
+    "integrator": {{ "dt": 1e-5 }},
+    "pour": {{ "insertion_rate": {insertion_rate:?} }},
+    "rest": {{ "kinetic_energy_factor": 1e-6, "hold_time": 0.02 }},
+    "relaxation": {{ "ramp_time": 0.05, "targets": [ {{ "name": "post", "factor": 0.9 }} ] }}
+  }},
+  "groups": [ {{ "name": "point", "protocol": "point_source", "replicas": 1 }} ]
+}}"#
+    )
+}
+
+fn tiny_plan(dir: &Path, output: &Path, insertion_rate: f64) -> Plan {
+    let file = dir.join("tiny.json");
+    std::fs::write(&file, tiny_manifest(insertion_rate)).unwrap();
+    Plan::load(&file, Some(output)).unwrap()
+}
+
+fn quiet(abort_at_step: Option<u64>) -> RunOptions {
+    RunOptions {
+        workers: Some(1),
+        threads_per_job: Some(1),
+        checkpoint_interval: Duration::from_millis(50),
+        progress: ProgressMode::Quiet,
+        abort_at_step,
+        ..RunOptions::default()
+    }
+}
+
+/// The files of a study output that hold results: every Parquet file, by relative path.
+fn parquet_files(output: &Path) -> BTreeMap<String, Vec<u8>> {
+    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<String, Vec<u8>>) {
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                walk(root, &path, out);
+            } else if path.extension().is_some_and(|e| e == "parquet") {
+                let rel = path.strip_prefix(root).unwrap().to_string_lossy().into_owned();
+                out.insert(rel, std::fs::read(&path).unwrap());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk(output, output, &mut out);
+    out
+}
+
+fn assert_same_files(a: &BTreeMap<String, Vec<u8>>, b: &BTreeMap<String, Vec<u8>>) {
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (name, bytes) in a {
+        assert!(
+            *bytes == b[name],
+            "{name} differs: blake3 {} vs {}",
+            blake3::hash(bytes).to_hex(),
+            blake3::hash(&b[name]).to_hex()
+        );
+    }
+}
+
+/// The uninterrupted reference run (shared by the tests below).
+struct Reference {
+    _dir: tempfile::TempDir,
+    work: PathBuf,
+    output: PathBuf,
+    plan: Plan,
+    files: BTreeMap<String, Vec<u8>>,
+}
+
+fn reference() -> &'static Reference {
+    static REFERENCE: OnceLock<Reference> = OnceLock::new();
+    REFERENCE.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let work = dir.path().to_owned();
+        let output = work.join("out");
+        let plan = tiny_plan(&work, &output, 400.0);
+        let cancel = AtomicBool::new(false);
+        let summary = run_study(&plan, &quiet(None), &cancel).unwrap();
+        assert_eq!(summary.exit_code(), 0, "{:?}", summary.jobs);
+        assert!(matches!(summary.jobs[0].1, JobOutcome::Done { resumed_from: None, .. }));
+        let files = parquet_files(&output);
+        Reference { _dir: dir, work, output, plan, files }
+    })
+}
+
+#[test]
+fn study_tiny_run_writes_the_layout_and_skips_done_jobs() {
+    let r = reference();
+    let job = &r.plan.jobs[0];
+    let job_dir = r.output.join("jobs").join(&job.id);
+    for file in [
+        "study.json".to_owned(),
+        format!("jobs/{}/job.json", job.id),
+        format!("jobs/{}/pre/particles.parquet", job.id),
+        format!("jobs/{}/pre/contacts.parquet", job.id),
+        format!("jobs/{}/post/particles.parquet", job.id),
+        format!("jobs/{}/post/contacts.parquet", job.id),
+        format!("jobs/{}/analysis/boxes.parquet", job.id),
+        format!("jobs/{}/analysis/strain.parquet", job.id),
+    ] {
+        assert!(r.output.join(&file).is_file(), "{file} missing");
+    }
+    assert!(!job_dir.join(LOCK_FILE).exists(), "lock released");
+    assert!(!job_dir.join("checkpoint.bin").exists(), "checkpoints cleared");
+    let hidden: Vec<String> = walk_names(&r.output).into_iter().filter(|n| n.contains(".tmp-")).collect();
+    assert!(hidden.is_empty(), "temporaries left: {hidden:?}");
+
+    let record = JobRecord::read(&job_dir).unwrap().unwrap();
+    assert_eq!(record.status, JobStatus::Done);
+    assert_eq!(record.spec, job.spec);
+    assert_eq!(record.seed, job.spec.seed);
+    assert_eq!(record.states.iter().map(|s| s.name.as_str()).collect::<Vec<_>>(), ["pre", "post"]);
+    assert!(record.states.iter().all(|s| s.angle_of_repose.mean_deg.is_some()));
+    assert_eq!(record.attempts.len(), 1);
+    assert_eq!(record.attempts[0].reason, "new job");
+    assert!(record.stage_seconds.narrow_phase > 0.0 && record.stage_seconds.output > 0.0);
+    assert!(record.stage_seconds.analysis > 0.0);
+    let analysis = record.analysis.as_ref().unwrap();
+    assert!(analysis.box_rows > 0 && analysis.strain_rows > 0);
+    assert!(record.started.is_some() && record.ended.is_some());
+
+    let study = StudyRecord::read(&r.output).unwrap();
+    assert_eq!(study.name, "tiny");
+    assert_eq!(study.jobs.len(), 1);
+    assert_eq!(study.jobs[0].status, JobStatus::Done);
+    assert!(study.runs.iter().all(|run| run.outcome.as_deref() == Some("complete")));
+
+    // Parquet provenance.
+    let pre = sandpile::store::read_table(&job_dir.join("pre/particles.parquet")).unwrap();
+    assert_eq!(pre.metadata["sandpile.state"], "pre");
+    assert_eq!(pre.metadata["sandpile.job_id"], job.id);
+    assert_eq!(pre.metadata["sandpile.params"], job.spec_json());
+    assert!(pre.metadata["sandpile.code_version"].starts_with("sandpile "));
+    let boxes = sandpile::store::read_table(&job_dir.join("analysis/boxes.parquet")).unwrap();
+    assert_eq!(boxes.metadata["sandpile.table"], "boxes");
+    assert_eq!(boxes.batch.num_rows(), analysis.box_rows);
+
+    let status = sandpile::study::study_status(&r.plan).unwrap();
+    assert_eq!(status.count(JobStatus::Done), 1, "{status}");
+    assert!(status.to_string().contains(&job.id));
+}
+
+fn walk_names(dir: &Path) -> Vec<String> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let entry = entry.unwrap();
+        out.push(entry.file_name().to_string_lossy().into_owned());
+        if entry.path().is_dir() {
+            out.extend(walk_names(&entry.path()));
+        }
+    }
+    out
+}
+
+#[test]
+fn study_second_run_skips_and_changed_parameters_are_refused() {
+    let r = reference();
+    // Work on a copy: the reference stays untouched for the other tests.
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("out");
+    copy_dir(&r.output, &output);
+    let cancel = AtomicBool::new(false);
+
+    let same = tiny_plan(dir.path(), &output, 400.0);
+    let summary = run_study(&same, &quiet(None), &cancel).unwrap();
+    assert_eq!(summary.jobs[0].1, JobOutcome::AlreadyDone);
+    assert_same_files(&r.files, &parquet_files(&output));
+
+    let changed = tiny_plan(dir.path(), &output, 500.0);
+    let err = run_study(&changed, &quiet(None), &cancel).unwrap_err();
+    let message = format!("{err:#}");
+    assert!(err.downcast_ref::<SupersededResults>().is_some(), "{message}");
+    for fragment in ["pour.insertion_rate: 400.0 → 500.0", "--output", "--force", &same.jobs[0].id] {
+        assert!(message.contains(fragment), "{fragment:?} missing in:\n{message}");
+    }
+    let status = sandpile::study::study_status(&changed).unwrap();
+    assert_eq!(status.superseded.len(), 1, "{status}");
+
+    // --force moves the old job aside (the new job is stopped at once by the test hook).
+    let opts = RunOptions { force: true, ..quiet(Some(0)) };
+    let summary = run_study(&changed, &opts, &cancel).unwrap();
+    assert_eq!(summary.superseded.len(), 1);
+    assert!(output.join("superseded").join(&same.jobs[0].id).join("job.json").is_file());
+    assert!(!output.join("jobs").join(&same.jobs[0].id).exists());
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.path().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
+
+/// A step between the pre state and the end of the reference run.
+fn step_after_pre(r: &Reference) -> u64 {
+    let record = JobRecord::read(&r.output.join("jobs").join(&r.plan.jobs[0].id)).unwrap().unwrap();
+    let pre_step = (record.state("pre").unwrap().time / 1e-5).round() as u64;
+    (pre_step + record.steps) / 2
+}
+
+#[test]
+fn study_killed_run_resumes_to_identical_files() {
+    let r = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("out");
+    let plan = tiny_plan(dir.path(), &output, 400.0);
+    let cancel = AtomicBool::new(false);
+    let job_dir = output.join("jobs").join(&plan.jobs[0].id);
+
+    // "Killed" mid-relaxation: no record update, lock file and checkpoints left behind.
+    let summary = run_study(&plan, &quiet(Some(step_after_pre(r))), &cancel).unwrap();
+    assert_eq!(summary.jobs[0].1, JobOutcome::Aborted);
+    assert!(job_dir.join(LOCK_FILE).exists());
+    assert!(job_dir.join("checkpoint.bin").exists());
+    assert!(job_dir.join("pre/particles.parquet").exists());
+    assert!(!job_dir.join("analysis").exists());
+    let status = sandpile::study::study_status(&plan).unwrap();
+    assert_eq!(status.count(JobStatus::Interrupted), 1, "{status}");
+
+    let summary = run_study(&plan, &quiet(None), &cancel).unwrap();
+    assert!(
+        matches!(summary.jobs[0].1, JobOutcome::Done { resumed_from: Some(t), .. } if t > 0.0),
+        "{:?}",
+        summary.jobs
+    );
+    assert_same_files(&r.files, &parquet_files(&output));
+    let record = JobRecord::read(&job_dir).unwrap().unwrap();
+    assert_eq!(record.attempts.len(), 2);
+    let second = &record.attempts[1];
+    assert!(second.reason.starts_with("resumed after the previous process died"), "{}", second.reason);
+    assert!(second.reason.contains("resumed from checkpoint at t = "), "{}", second.reason);
+    assert!(second.warnings.iter().any(|w| w.contains("stale lock")), "{:?}", second.warnings);
+}
+
+/// Waits until `dir` holds a checkpoint (or `give_up` says stop); false on time-out.
+fn wait_for_checkpoint(dir: &Path, give_up: &dyn Fn() -> bool) -> bool {
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    while !dir.join("checkpoint.bin").exists() {
+        if give_up() || std::time::Instant::now() > deadline {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    true
+}
+
+#[test]
+fn study_cancelled_run_checkpoints_and_resumes() {
+    let r = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("out");
+    let plan = tiny_plan(dir.path(), &output, 400.0);
+    let job_dir = output.join("jobs").join(&plan.jobs[0].id);
+    let cancel = AtomicBool::new(false);
+    let summary = std::thread::scope(|s| {
+        s.spawn(|| {
+            // As Ctrl-C would: once the job runs, a while after its first checkpoint.
+            if wait_for_checkpoint(&job_dir, &|| false) {
+                std::thread::sleep(Duration::from_millis(300));
+            }
+            cancel.store(true, std::sync::atomic::Ordering::SeqCst);
+        });
+        run_study(&plan, &quiet(None), &cancel).unwrap()
+    });
+    assert!(summary.cancelled);
+    assert_eq!(summary.exit_code(), 130);
+    assert!(matches!(summary.jobs[0].1, JobOutcome::Cancelled { .. }), "{:?}", summary.jobs);
+    let record = JobRecord::read(&job_dir).unwrap().unwrap();
+    assert_eq!(record.status, JobStatus::Interrupted);
+    assert!(!job_dir.join(LOCK_FILE).exists());
+
+    let summary = run_study(&plan, &quiet(None), &AtomicBool::new(false)).unwrap();
+    assert!(matches!(summary.jobs[0].1, JobOutcome::Done { resumed_from: Some(_), .. }));
+    assert_same_files(&r.files, &parquet_files(&output));
+    let record = JobRecord::read(&job_dir).unwrap().unwrap();
+    assert!(record.attempts[1].reason.starts_with("resumed after interruption"));
+    assert!(record.attempts[0].outcome.as_deref().unwrap().starts_with("cancelled at t = "));
+}
+
+#[test]
+fn study_analyze_directory_gives_identical_bytes_and_honours_box_size() {
+    let r = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let job = &r.plan.jobs[0];
+    let copy = dir.path().join(&job.id);
+    copy_dir(&r.output.join("jobs").join(&job.id), &copy);
+    std::fs::remove_dir_all(copy.join("analysis")).unwrap();
+    let summary = analyze_directory(&copy, None, None).unwrap();
+    assert_eq!(summary.states, ["pre", "post"]);
+    for file in ["boxes.parquet", "strain.parquet"] {
+        let original = &r.files[&format!("jobs/{}/analysis/{file}", job.id)];
+        let again = std::fs::read(copy.join("analysis").join(file)).unwrap();
+        assert!(*original == again, "{file} differs after reanalysis");
+    }
+    // Another box size: other boxes.
+    let wide = analyze_directory(&copy, Some(24.0), None).unwrap();
+    assert!(wide.box_rows < summary.box_rows, "{} vs {}", wide.box_rows, summary.box_rows);
+    // A single state directory: box stress only.
+    let single = analyze_directory(&copy.join("post"), None, None).unwrap();
+    assert_eq!(single.states, ["post"]);
+    assert_eq!(single.strain_rows, 0);
+    let _ = &r.work;
+}
+
+#[test]
+fn study_binary_killed_with_sigkill_resumes_to_identical_files() {
+    let r = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("out");
+    let plan = tiny_plan(dir.path(), &output, 400.0);
+    let job_dir = output.join("jobs").join(&plan.jobs[0].id);
+    let study = |extra: &[&str]| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_study"));
+        cmd.arg("run")
+            .arg(&plan.manifest_path)
+            .arg("--output")
+            .arg(&output)
+            .args(["--workers", "1", "--threads-per-job", "1", "--progress", "lines"])
+            .args(["--checkpoint-interval", "0.05"])
+            .args(extra)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null());
+        cmd
+    };
+    let reference_wall = JobRecord::read(&r.output.join("jobs").join(&plan.jobs[0].id))
+        .unwrap()
+        .unwrap()
+        .wall_seconds;
+    let mut child = study(&[]).spawn().unwrap();
+    // Kill a while after the first checkpoint, well before the end.
+    let running = std::cell::RefCell::new(&mut child);
+    let exited = || running.borrow_mut().try_wait().unwrap().is_some();
+    assert!(wait_for_checkpoint(&job_dir, &exited), "no checkpoint before the run ended");
+    std::thread::sleep(Duration::from_secs_f64(0.4 * reference_wall));
+    assert!(!exited(), "the run ended before it could be killed");
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let status = study(&[]).status().unwrap();
+    assert!(status.success(), "{status:?}");
+    assert_same_files(&r.files, &parquet_files(&output));
+    let record = JobRecord::read(&job_dir).unwrap().unwrap();
+    assert!(record.attempts.len() >= 2);
+    assert!(record.attempts.last().unwrap().resumed_from.is_some());
+}
