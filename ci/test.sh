@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The project's whole test: formatting, lints, and the test suite with optimisation.
+# The project's whole test: formatting, lints, the test suite with optimisation, the quick study
+# end to end, and its outputs opened with Python (polars and pandas).
 # Run from anywhere: bash ci/test.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,3 +17,18 @@ cargo clippy --release --all-targets -- -D warnings
 
 echo "== cargo test --release"
 cargo test --release
+
+echo "== study run studies/quick.json (from scratch)"
+rm -rf target/ci-quick
+start=$(date +%s)
+cargo run --release --quiet -- run studies/quick.json --output target/ci-quick --progress lines
+echo "quick study: $(( $(date +%s) - start )) s wall"
+cargo run --release --quiet -- status studies/quick.json --output target/ci-quick
+
+echo "== Python check of the outputs (polars, pandas)"
+venv=target/ci-venv
+if [ ! -x "$venv/bin/python" ]; then
+    python3 -m venv "$venv"
+fi
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check polars pandas pyarrow
+"$venv/bin/python" ci/check_outputs.py target/ci-quick

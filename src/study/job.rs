@@ -76,13 +76,13 @@ impl JobOutcome {
                 format!("done in {wall_seconds:.1} s")
             }
             JobOutcome::Done { wall_seconds, resumed_from: Some(t) } => {
-                format!("done in {wall_seconds:.1} s (resumed from t = {t} s)")
+                format!("done in {wall_seconds:.1} s (resumed from t = {t:.4} s)")
             }
             JobOutcome::AlreadyDone => "already done".into(),
             JobOutcome::Busy(why) => format!("skipped: {why}"),
             JobOutcome::Failed(why) => format!("FAILED: {why}"),
             JobOutcome::Cancelled { time } => {
-                format!("cancelled at t = {time} s (checkpoint written)")
+                format!("cancelled at t = {time:.4} s (checkpoint written)")
             }
             JobOutcome::Aborted => "aborted (test hook)".into(),
             JobOutcome::NotStarted => "not started (interrupted)".into(),
@@ -301,7 +301,7 @@ fn run_locked(
             return Ok(JobOutcome::Aborted);
         }
         Ok(Err(JobError::Cancelled { time })) => {
-            let outcome = format!("cancelled at t = {time} s (checkpoint written)");
+            let outcome = format!("cancelled at t = {time:.4} s (checkpoint written)");
             finish(&mut record, JobStatus::Interrupted, outcome);
             record.write(dir)?;
             return Ok(JobOutcome::Cancelled { time });
@@ -335,7 +335,7 @@ fn run_locked(
         let attempt = &mut record.attempts[attempt_index];
         attempt.resumed_from = out.resumed_from;
         if let Some(t) = out.resumed_from {
-            attempt.reason.push_str(&format!("; resumed from checkpoint at t = {t} s"));
+            attempt.reason.push_str(&format!("; resumed from checkpoint at t = {t:.4} s"));
         }
         attempt.steps = Some(out.steps);
         attempt.stage_seconds = Some(stages);

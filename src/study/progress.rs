@@ -149,12 +149,12 @@ impl Ui {
                     bar.set_message(fmt_progress(p));
                 }
                 job.progress = Some(p.clone());
-                if phase_changed && self.multi.is_none() {
+                if phase_changed && self.multi.is_none() && p.phase != Phase::Done {
                     self.line(&format!("{id} {}", fmt_progress(p)));
                 }
             }
             JobEvent::Recorded { name, time } => {
-                self.line(&format!("{id} recorded state {name} at t = {time} s"));
+                self.line(&format!("{id} recorded state {name} at t = {time:.4} s"));
             }
             JobEvent::Analyzing => {
                 if let Some(bar) = &job.bar {

@@ -11,8 +11,8 @@ use std::time::Duration;
 use sandpile::study::ledger::{JobRecord, JobStatus, StudyRecord};
 use sandpile::study::lock::{JobLock, LockError, LOCK_FILE};
 use sandpile::study::{
-    analyze_directory, manifest_schema_json, run_study, JobOutcome, Plan, ProgressMode,
-    RunOptions, SupersededResults,
+    analyze_directory, manifest_schema_json, run_study, JobOutcome, Plan, ProgressMode, RunOptions,
+    SupersededResults,
 };
 
 fn repo(path: &str) -> PathBuf {
@@ -133,7 +133,10 @@ fn study_bad_manifests_name_file_path_expected_and_found() {
                 r#""particles": 50,"#,
                 r#""particles": 50, "shapes": { "min_corners": 9, "max_corners": 7 },"#,
             ),
-            vec!["`defaults.shapes.max_corners`", "expected max_corners ≥ min_corners = 9, found 7"],
+            vec![
+                "`defaults.shapes.max_corners`",
+                "expected max_corners ≥ min_corners = 9, found 7",
+            ],
         ),
         (
             "zero_replicas",
@@ -170,14 +173,21 @@ fn study_bad_manifests_name_file_path_expected_and_found() {
             edit(r#""replicas": 1,"#, r#""replicas": 1,,"#),
             vec!["invalid JSON", "line 7"],
         ),
-        ("no_groups", r#"{"name": "t", "seed": 1, "groups": []}"#.into(), vec!["`groups`", "at least one group"]),
+        (
+            "no_groups",
+            r#"{"name": "t", "seed": 1, "groups": []}"#.into(),
+            vec!["`groups`", "at least one group"],
+        ),
         (
             "factor_and_gravity",
             edit(
                 r#""dt": 1e-5 } }"#,
                 r#""dt": 1e-5 }, "relaxation": { "targets": [ { "name": "post", "factor": 0.9, "gravity": 5 } ] } }"#,
             ),
-            vec!["`defaults.relaxation.targets[0]`", "exactly one of `factor` and `gravity`, found both"],
+            vec![
+                "`defaults.relaxation.targets[0]`",
+                "exactly one of `factor` and `gravity`, found both",
+            ],
         ),
         (
             "target_named_pre",
@@ -201,7 +211,10 @@ fn study_bad_manifests_name_file_path_expected_and_found() {
                 r#""dt": 1e-5 } }"#,
                 r#""dt": 1e-5 }, "relaxation": { "targets": [ { "name": "low", "gravity": -5 } ] } }"#,
             ),
-            vec!["`defaults.relaxation.targets[0].gravity`", "expected a gravity > 0 m/s², found -5"],
+            vec![
+                "`defaults.relaxation.targets[0].gravity`",
+                "expected a gravity > 0 m/s², found -5",
+            ],
         ),
         (
             "bad_analysis_stride",
@@ -498,7 +511,8 @@ fn study_tiny_run_writes_the_layout_and_skips_done_jobs() {
     }
     assert!(!job_dir.join(LOCK_FILE).exists(), "lock released");
     assert!(!job_dir.join("checkpoint.bin").exists(), "checkpoints cleared");
-    let hidden: Vec<String> = walk_names(&r.output).into_iter().filter(|n| n.contains(".tmp-")).collect();
+    let hidden: Vec<String> =
+        walk_names(&r.output).into_iter().filter(|n| n.contains(".tmp-")).collect();
     assert!(hidden.is_empty(), "temporaries left: {hidden:?}");
 
     let record = JobRecord::read(&job_dir).unwrap().unwrap();
@@ -566,7 +580,8 @@ fn study_second_run_skips_and_changed_parameters_are_refused() {
     let err = run_study(&changed, &quiet(None), &cancel).unwrap_err();
     let message = format!("{err:#}");
     assert!(err.downcast_ref::<SupersededResults>().is_some(), "{message}");
-    for fragment in ["pour.insertion_rate: 400.0 → 500.0", "--output", "--force", &same.jobs[0].id] {
+    for fragment in ["pour.insertion_rate: 400.0 → 500.0", "--output", "--force", &same.jobs[0].id]
+    {
         assert!(message.contains(fragment), "{fragment:?} missing in:\n{message}");
     }
     let status = sandpile::study::study_status(&changed).unwrap();
@@ -629,7 +644,11 @@ fn study_killed_run_resumes_to_identical_files() {
     let record = JobRecord::read(&job_dir).unwrap().unwrap();
     assert_eq!(record.attempts.len(), 2);
     let second = &record.attempts[1];
-    assert!(second.reason.starts_with("resumed after the previous process died"), "{}", second.reason);
+    assert!(
+        second.reason.starts_with("resumed after the previous process died"),
+        "{}",
+        second.reason
+    );
     assert!(second.reason.contains("resumed from checkpoint at t = "), "{}", second.reason);
     assert!(second.warnings.iter().any(|w| w.contains("stale lock")), "{:?}", second.warnings);
 }
