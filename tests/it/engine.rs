@@ -282,7 +282,15 @@ fn settled_column(n: usize, threads: usize, steps: usize) -> Simulation {
         let (col, row) = ((k % per_row) as f64, (k / per_row) as f64);
         let pos =
             vec2((col - 2.0) * 1.35 * d + rng.uniform_in(-0.05, 0.05) * d, (row + 0.8) * 1.35 * d);
-        sim.add_particle(&poly, pos, rng.uniform_in(0.0, 6.28), Vec2::zeros(), 0.0, false).unwrap();
+        sim.add_particle(
+            &poly,
+            pos,
+            rng.uniform_in(0.0, std::f64::consts::TAU),
+            Vec2::zeros(),
+            0.0,
+            false,
+        )
+        .unwrap();
     }
     for k in 0..steps {
         sim.step().unwrap();

@@ -2,5 +2,6 @@
 mod analysis;
 mod engine;
 mod geometry;
+mod protocol;
 mod store;
 mod study;
