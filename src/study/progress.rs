@@ -54,6 +54,16 @@ fn fmt_progress(p: &Progress) -> String {
     }
 }
 
+/// Style of a job's bar; the ETA only means something while pouring (the bar counts particles).
+fn job_style(with_eta: bool) -> ProgressStyle {
+    let template = if with_eta {
+        "{prefix:>28} [{bar:30}] {msg} (ETA {eta})"
+    } else {
+        "{prefix:>28} [{bar:30}] {msg}"
+    };
+    ProgressStyle::with_template(template).expect("valid template").progress_chars("=> ")
+}
+
 impl Ui {
     /// A display for `total` jobs to run.
     pub fn new(mode: ProgressMode, total: usize, summary_interval: Duration) -> Self {
@@ -110,11 +120,7 @@ impl Ui {
                 self.overall.as_ref().expect("bars have an overall bar"),
                 ProgressBar::new(1),
             );
-            bar.set_style(
-                ProgressStyle::with_template("{prefix:>28} [{bar:30}] {msg} (ETA {eta})")
-                    .expect("valid template")
-                    .progress_chars("=> "),
-            );
+            bar.set_style(job_style(false));
             bar.set_prefix(id.to_owned());
             bar.set_message("starting");
             bar
@@ -139,6 +145,9 @@ impl Ui {
                     .as_ref()
                     .is_none_or(|old| old.phase != p.phase || old.target_name != p.target_name);
                 if let Some(bar) = &job.bar {
+                    if phase_changed {
+                        bar.set_style(job_style(p.phase == Phase::Pouring));
+                    }
                     if p.phase == Phase::Pouring {
                         bar.set_length(u64::from(p.target_particles.max(1)));
                         bar.set_position(p.particles as u64);

@@ -763,3 +763,55 @@ fn study_binary_killed_with_sigkill_resumes_to_identical_files() {
     assert!(record.attempts.len() >= 2);
     assert!(record.attempts.last().unwrap().resumed_from.is_some());
 }
+
+#[test]
+fn study_failed_job_is_recorded_does_not_stop_others_and_is_retried() {
+    let r = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("out");
+    // The tiny pile, plus a group whose pouring time limit is hit after a few steps.
+    let text = tiny_manifest(400.0).replace(
+        r#"{ "name": "point", "protocol": "point_source", "replicas": 1 }"#,
+        r#"{ "name": "point", "protocol": "point_source", "replicas": 1 },
+    { "name": "hasty", "protocol": "line_source", "replicas": 1, "pour": { "max_time": 0.01 } }"#,
+    );
+    let file = dir.path().join("mixed.json");
+    std::fs::write(&file, text).unwrap();
+    let plan = Plan::load(&file, Some(&output)).unwrap();
+    assert_eq!(plan.jobs.len(), 2);
+    let opts = RunOptions { workers: Some(2), ..quiet(None) };
+    let cancel = AtomicBool::new(false);
+    let summary = run_study(&plan, &opts, &cancel).unwrap();
+    assert_eq!(summary.exit_code(), 1);
+    let failed = summary.failed();
+    assert_eq!(failed.len(), 1, "{:?}", summary.jobs);
+    assert!(failed[0].0.starts_with("hasty-000-"));
+    assert!(failed[0].1.contains("pouring did not finish"), "{}", failed[0].1);
+    let message = sandpile::study::run::describe_summary(&summary, &file);
+    assert!(message.contains(failed[0].0) && message.contains("retries them"), "{message}");
+    // The other job is complete, with the same files as alone.
+    let point = plan.jobs.iter().find(|j| j.group == "point").unwrap();
+    assert_eq!(point.id, r.plan.jobs[0].id);
+    assert!(matches!(
+        summary.jobs.iter().find(|(id, _)| *id == point.id).unwrap().1,
+        JobOutcome::Done { .. }
+    ));
+    let files = parquet_files(&output.join("jobs").join(&point.id));
+    let reference = parquet_files(&r.output.join("jobs").join(&point.id));
+    assert_same_files(&reference, &files);
+
+    let hasty_dir = output.join("jobs").join(failed[0].0);
+    let record = JobRecord::read(&hasty_dir).unwrap().unwrap();
+    assert_eq!(record.status, JobStatus::Failed);
+    assert!(record.failure.as_deref().unwrap().contains("pouring did not finish"));
+    let study = StudyRecord::read(&output).unwrap();
+    assert_eq!(study.runs.last().unwrap().outcome.as_deref(), Some("1 jobs failed"));
+
+    // A rerun retries the failed job only.
+    let summary = run_study(&plan, &opts, &cancel).unwrap();
+    assert_eq!(summary.jobs.iter().filter(|(_, o)| *o == JobOutcome::AlreadyDone).count(), 1);
+    assert_eq!(summary.failed().len(), 1);
+    let record = JobRecord::read(&hasty_dir).unwrap().unwrap();
+    assert_eq!(record.attempts.len(), 2);
+    assert!(record.attempts[1].reason.starts_with("retried after failure (pouring did not"));
+}
