@@ -251,7 +251,7 @@ fn analyze_one(job: &PlannedJob, dir: &Path, box_side_diameters: Option<f64>) ->
 /// state; strains from `from` (default `pre`, if present) to every other state. Settings: the
 /// job's (from `job.json`, when `dir` is a job directory) or the defaults, with the box side
 /// replaced if given. The mean diameter comes from the states' `sandpile.params`. Writes to
-/// `dir/analysis/`.
+/// `dir/analysis/`; in a job directory, under the job's lock, also updating its `job.json`.
 pub fn analyze_directory(
     dir: &Path,
     box_side_diameters: Option<f64>,
@@ -287,7 +287,12 @@ pub fn analyze_directory(
         None => states.iter().any(|s| s.name == REFERENCE_STATE).then_some(REFERENCE_STATE),
     };
 
-    let record = JobRecord::read(dir).ok().flatten();
+    // In a job directory: under the job's lock, and the job record follows.
+    let record = JobRecord::read(dir)?;
+    let lock = match &record {
+        Some(_) => Some(JobLock::acquire(dir)?),
+        None => None,
+    };
     let mut params = record.as_ref().map(|r| r.analysis_params.clone()).unwrap_or_default();
     if let Some(d) = box_side_diameters {
         params.box_side_diameters = d;
@@ -312,7 +317,23 @@ pub fn analyze_directory(
     if let Some(id) = meta.extra.get(keys::JOB_ID) {
         extra.insert(keys::JOB_ID.to_owned(), id.clone());
     }
-    analyze_states(&dir.join(ANALYSIS_DIR), &states, from, mean_diameter, &params, &extra)
+    let clock = Instant::now();
+    let summary =
+        analyze_states(&dir.join(ANALYSIS_DIR), &states, from, mean_diameter, &params, &extra)?;
+    if let Some(mut record) = record {
+        record.analysis = Some(AnalysisRecord {
+            params,
+            box_side: summary.box_side,
+            states: summary.states.clone(),
+            box_rows: summary.box_rows,
+            strain_rows: summary.strain_rows,
+            computed: now_rfc3339(),
+            seconds: clock.elapsed().as_secs_f64(),
+        });
+        record.write(dir)?;
+    }
+    drop(lock);
+    Ok(summary)
 }
 
 /// One line about an analysis.
