@@ -4,3 +4,4 @@ mod engine;
 mod geometry;
 mod protocol;
 mod store;
+mod study;
