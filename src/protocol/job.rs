@@ -351,6 +351,21 @@ impl Runner<'_> {
         self.checkpoint(&ctl)?;
         loop {
             let step = self.sim.state_view().steps;
+            // Checkpoints are taken here, before this step's hooks, so that a resumed run starts
+            // the loop at exactly this point and runs each hook once.
+            if ctl.abort_at_step == Some(step) {
+                return Err(JobError::Aborted);
+            }
+            if step % CHECK_EVERY == 0 {
+                if ctl.cancel.load(Ordering::Relaxed) {
+                    self.checkpoint(&ctl)?;
+                    return Err(JobError::Cancelled { time: self.sim.state_view().time });
+                }
+                if last_checkpoint.elapsed() >= ctl.checkpoint_interval {
+                    self.checkpoint(&ctl)?;
+                    last_checkpoint = Instant::now();
+                }
+            }
             // Between steps: the protocol's hooks, in a fixed order.
             let (phase, target) = match &mut self.stage {
                 Stage::Pouring(pour) => {
@@ -453,19 +468,6 @@ impl Runner<'_> {
                     return Ok(());
                 }
             };
-            if ctl.abort_at_step == Some(step) {
-                return Err(JobError::Aborted);
-            }
-            if step % CHECK_EVERY == 0 {
-                if ctl.cancel.load(Ordering::Relaxed) {
-                    self.checkpoint(&ctl)?;
-                    return Err(JobError::Cancelled { time: self.sim.state_view().time });
-                }
-                if last_checkpoint.elapsed() >= ctl.checkpoint_interval {
-                    self.checkpoint(&ctl)?;
-                    last_checkpoint = Instant::now();
-                }
-            }
             if step % REPORT_EVERY == 0 {
                 self.report(&mut ctl, phase, target);
             }

@@ -183,6 +183,9 @@ fn phase_starts(spec: &JobSpec) -> (Vec<RecordedState>, Vec<(Phase, u64)>) {
     (sink.0, starts)
 }
 
+/// Also the regression test for a resume bug: checkpoints were taken after a step's protocol
+/// hooks, so a resumed run ran those hooks twice (a second insertion attempt, a doubled rest
+/// counter) and the pre state differed.
 #[test]
 fn a_job_killed_and_resumed_ends_bit_identical() {
     let mut spec = small_spec(ProtocolKind::PointSource, 120);
