@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand};
+use sandpile::slurm::SlurmOptions;
 use sandpile::study::{self, Plan, ProgressMode, RunOptions};
 
 #[derive(Parser)]
@@ -53,9 +54,59 @@ enum Command {
         /// Seconds between summaries when progress is shown as lines.
         #[arg(long, default_value_t = 30.0)]
         summary_interval: f64,
+        /// Run only the K-th job of the plan (plan order, as `validate --jobs` lists them), as a
+        /// Slurm array task does; exits non-zero unless that job is done at the end. Force-loop
+        /// threads default to SLURM_CPUS_PER_TASK (or SLURM_CPUS_ON_NODE) when set.
+        #[arg(long, value_name = "K")]
+        job_index: Option<usize>,
     },
-    /// Print the state of every job of a study.
+    /// Print the state of every job of a study (and, if it was submitted with `study slurm`,
+    /// Slurm's view of its tasks); exits 1 unless every job is done.
     Status {
+        manifest: PathBuf,
+        /// Output directory (overrides the manifest's).
+        #[arg(long)]
+        output: Option<PathBuf>,
+    },
+    /// Submit the jobs not yet done (pending, failed, interrupted) to Slurm: one job array and
+    /// a reducer job that runs `study reduce` after it (afterany). Scripts and logs go to
+    /// <output>/slurm/.
+    Slurm {
+        manifest: PathBuf,
+        /// Output directory (overrides the manifest's); must be on a filesystem every node sees.
+        #[arg(long)]
+        output: Option<PathBuf>,
+        /// sbatch --partition.
+        #[arg(long)]
+        partition: Option<String>,
+        /// sbatch --time of each task, e.g. 12:00:00 (the task checkpoints 120 s before it).
+        #[arg(long)]
+        time: Option<String>,
+        /// sbatch --cpus-per-task: the force-loop threads of each job.
+        #[arg(long)]
+        cpus_per_task: Option<u32>,
+        /// sbatch --mem, e.g. 4G.
+        #[arg(long)]
+        mem: Option<String>,
+        /// sbatch --account.
+        #[arg(long)]
+        account: Option<String>,
+        /// At most L array tasks run at once (--array=0-N%L).
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Further sbatch options, as one shell-quoted string: --extra '--qos=high --exclusive'.
+        #[arg(long, allow_hyphen_values = true)]
+        extra: Option<String>,
+        /// sbatch --job-name (default: sandpile).
+        #[arg(long)]
+        job_name: Option<String>,
+        /// Write the scripts and print what would be submitted; submit nothing.
+        #[arg(long)]
+        dry_run: bool,
+    },
+    /// Check that every job of a study is done (exit 1 listing those that are not), then reduce
+    /// the study's results. Run by the Slurm reducer job.
+    Reduce {
         manifest: PathBuf,
         /// Output directory (overrides the manifest's).
         #[arg(long)]
@@ -137,11 +188,18 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
             checkpoint_interval,
             progress,
             summary_interval,
+            job_index,
         } => {
             let plan = Plan::load(&manifest, output.as_deref())?;
+            let threads_per_job = match (threads_per_job, job_index) {
+                (Some(t), _) => Some(t),
+                (None, Some(_)) => slurm_cpus(),
+                (None, None) => None,
+            };
             let opts = RunOptions {
                 workers,
                 threads_per_job,
+                job_index,
                 force,
                 checkpoint_interval: seconds(checkpoint_interval, "checkpoint-interval")?,
                 progress,
@@ -155,8 +213,50 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
         }
         Command::Status { manifest, output } => {
             let plan = Plan::load(&manifest, output.as_deref())?;
-            println!("{}", study::study_status(&plan)?);
-            Ok(0)
+            let report = study::study_status(&plan)?;
+            println!("{report}");
+            if let Some(slurm) = study::submit::slurm_status(&plan)? {
+                println!("{slurm}");
+            }
+            let done = report.count(study::ledger::JobStatus::Done);
+            Ok(u8::from(done < report.rows.len()))
+        }
+        Command::Slurm {
+            manifest,
+            output,
+            partition,
+            time,
+            cpus_per_task,
+            mem,
+            account,
+            limit,
+            extra,
+            job_name,
+            dry_run,
+        } => {
+            let plan = Plan::load(&manifest, output.as_deref())?;
+            let defaults = SlurmOptions::default();
+            let opts = SlurmOptions {
+                job_name: job_name.unwrap_or(defaults.job_name),
+                partition,
+                time,
+                cpus_per_task,
+                mem,
+                account,
+                extra: match extra {
+                    Some(e) => sandpile::slurm::split_extra(&e)?,
+                    None => Vec::new(),
+                },
+                array_limit: limit,
+                signal_lead_secs: defaults.signal_lead_secs,
+            };
+            slurm(&plan, &opts, dry_run)
+        }
+        Command::Reduce { manifest, output } => {
+            let plan = Plan::load(&manifest, output.as_deref())?;
+            let report = study::reduce::reduce_study(&plan)?;
+            println!("{report}");
+            Ok(report.exit_code())
         }
         Command::Analyze { target, output, box_size, from } => {
             analyze(&target, output, box_size, from)
@@ -177,6 +277,56 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
             Ok(0)
         }
     }
+}
+
+/// Threads a Slurm task was given, from the environment Slurm sets.
+fn slurm_cpus() -> Option<usize> {
+    ["SLURM_CPUS_PER_TASK", "SLURM_CPUS_ON_NODE"]
+        .iter()
+        .find_map(|v| std::env::var(v).ok()?.trim().parse::<usize>().ok())
+        .filter(|&n| n > 0)
+}
+
+fn slurm(plan: &Plan, opts: &SlurmOptions, dry_run: bool) -> anyhow::Result<u8> {
+    use sandpile::study::submit::{submit_study, SlurmOutcome};
+    match submit_study(plan, opts, dry_run, &mut |line| eprintln!("{line}"))? {
+        SlurmOutcome::NothingToDo { done, active } => {
+            if active.is_empty() {
+                println!("nothing to submit: all {done} jobs are done");
+            } else {
+                println!(
+                    "nothing to submit: {done} jobs done, {} still queued or running",
+                    active.len()
+                );
+            }
+        }
+        SlurmOutcome::DryRun { job_indices, array_script, reducer_script } => {
+            println!("dry run, nothing submitted; would run:");
+            println!(
+                "  sbatch --parsable {}    # array of {} tasks: plan jobs {:?}",
+                array_script.display(),
+                job_indices.len(),
+                job_indices
+            );
+            println!(
+                "  sbatch --parsable --dependency=afterany:<array job id> {}",
+                reducer_script.display()
+            );
+        }
+        SlurmOutcome::Submitted(sub) => {
+            println!(
+                "submitted array {} ({} tasks) and reducer {} (afterany:{}); logs in {}",
+                sub.array_job_id,
+                sub.job_indices.len(),
+                sub.reducer_job_id,
+                sub.array_job_id,
+                sandpile::slurm::logs_dir(&std::path::absolute(&plan.output)?).display()
+            );
+            println!("array_job_id={}", sub.array_job_id);
+            println!("reducer_job_id={}", sub.reducer_job_id);
+        }
+    }
+    Ok(0)
 }
 
 fn analyze(

@@ -30,6 +30,8 @@
 //! - [`ledger`]: `job.json` and `study.json`.
 //! - [`analyze`] and [`tables`]: the analysis tables of a job or of any directory of states.
 //! - [`status`], [`progress`], [`provenance`]: reporting.
+//! - [`submit`]: `study slurm`, the study as a Slurm job array and an `afterany` reducer.
+//! - [`reduce`]: `study reduce`, the outcome check (and, later, the study-level results).
 
 pub mod analyze;
 pub mod job;
@@ -40,8 +42,10 @@ pub mod plan;
 pub mod pool;
 pub mod progress;
 pub mod provenance;
+pub mod reduce;
 pub mod run;
 pub mod status;
+pub mod submit;
 pub mod tables;
 
 use std::sync::atomic::AtomicBool;
@@ -82,12 +86,16 @@ pub mod keys {
     pub const ANALYSIS_SCHEMA_VERSION: &str = SCHEMA_VERSION;
 }
 
-/// A flag set by the first SIGINT (Ctrl-C) or SIGTERM; a second one ends the process at once
-/// with status 130. Jobs watching the flag write a checkpoint and stop.
+/// A flag set by the first SIGINT (Ctrl-C), SIGTERM or SIGUSR1 (what Slurm's
+/// `--signal=B:USR1@<lead>` sends before a time limit); a second one ends the process at once
+/// with status 130. Jobs watching the flag write a checkpoint and stop, and the run exits
+/// non-zero, so an interrupted Slurm task does not count as done.
 pub fn cancel_on_signals() -> anyhow::Result<Arc<AtomicBool>> {
     let flag = Arc::new(AtomicBool::new(false));
     #[cfg(unix)]
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+    for signal in
+        [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGUSR1]
+    {
         // Registered first, so it sees the flag as the previous signal left it.
         signal_hook::flag::register_conditional_shutdown(signal, 130, Arc::clone(&flag))?;
         signal_hook::flag::register(signal, Arc::clone(&flag))?;

@@ -34,6 +34,9 @@ pub struct RunOptions {
     /// Tests only: every job stops at this step as if killed.
     #[doc(hidden)]
     pub abort_at_step: Option<u64>,
+    /// Run only this job of the plan (its index in plan order, as `study validate --jobs`
+    /// lists them): what a Slurm array task does. The summary then holds that job only.
+    pub job_index: Option<usize>,
 }
 
 impl Default for RunOptions {
@@ -46,6 +49,7 @@ impl Default for RunOptions {
             progress: ProgressMode::Auto,
             summary_interval: Duration::from_secs(30),
             abort_at_step: None,
+            job_index: None,
         }
     }
 }
@@ -96,6 +100,8 @@ pub struct RunSummary {
     pub threads_per_job: usize,
     /// Job directories moved aside by `--force`.
     pub superseded: Vec<Superseded>,
+    /// The run was of this one job only (`--job-index`).
+    pub job_index: Option<usize>,
 }
 
 impl RunSummary {
@@ -130,12 +136,16 @@ impl RunSummary {
     }
 
     /// Process exit code: 0 all done (or run by another process), 1 some job failed, 130
-    /// interrupted.
+    /// interrupted. With `--job-index`, 0 only if that job is done at the end: 1 if it failed
+    /// or another process holds it, 130 if interrupted (a Slurm task must not count as done
+    /// unless its job is).
     pub fn exit_code(&self) -> u8 {
         if !self.failed().is_empty() {
             1
         } else if self.cancelled {
             130
+        } else if self.job_index.is_some() && self.unfinished() > 0 {
+            1
         } else {
             0
         }
@@ -309,10 +319,22 @@ pub fn run_study(
         move_aside(plan, &superseded)?;
     }
 
+    let selected: Vec<&PlannedJob> = match opts.job_index {
+        None => plan.jobs.iter().collect(),
+        Some(k) => match plan.jobs.get(k) {
+            Some(job) => vec![job],
+            None => anyhow::bail!(
+                "--job-index {k}: the plan of {} has {} jobs (indices 0 to {})",
+                plan.manifest_path.display(),
+                plan.jobs.len(),
+                plan.jobs.len().saturating_sub(1)
+            ),
+        },
+    };
     // Jobs done already are not handed to the pool.
-    let todo: Vec<&PlannedJob> = plan
-        .jobs
+    let todo: Vec<&PlannedJob> = selected
         .iter()
+        .copied()
         .filter(|job| {
             !matches!(JobRecord::read(&plan.job_dir(&job.id)), Ok(Some(r)) if r.status == JobStatus::Done)
         })
@@ -325,11 +347,14 @@ pub fn run_study(
     update_study_record(plan, |r| r.runs.push(this.clone()))?;
 
     let mut ui = Ui::new(opts.progress, todo.len(), opts.summary_interval);
+    if let (Some(k), Some(job)) = (opts.job_index, selected.first()) {
+        ui.line(&format!("study {}: job {k} of {} is {}", plan.name(), plan.jobs.len(), job.id));
+    }
     ui.line(&format!(
         "study {}: {} jobs, {} done already, {} to run on {} workers × {} threads; output {}",
         plan.name(),
-        plan.jobs.len(),
-        plan.jobs.len() - todo.len(),
+        selected.len(),
+        selected.len() - todo.len(),
         todo.len(),
         workers.min(todo.len().max(1)),
         threads_per_job,
@@ -383,8 +408,7 @@ pub fn run_study(
     ui.finish();
 
     let mut outcomes = results.iter().map(task_outcome);
-    let jobs: Vec<(String, JobOutcome)> = plan
-        .jobs
+    let jobs: Vec<(String, JobOutcome)> = selected
         .iter()
         .map(|job| {
             let outcome = if todo.iter().any(|t| t.id == job.id) {
@@ -402,6 +426,7 @@ pub fn run_study(
         workers,
         threads_per_job,
         superseded,
+        job_index: opts.job_index,
     };
     update_study_record(plan, |r| {
         let now = now_rfc3339();

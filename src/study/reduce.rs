@@ -1,0 +1,114 @@
+//! `study reduce`: the step after every job has run (the Slurm reducer job runs it once the
+//! whole array has ended, whatever the tasks' outcomes).
+//!
+//! For now it only checks, from the output directory, that every job of the plan recorded the
+//! outcome `done`, and lists the jobs that did not (failed, interrupted, running, or without a
+//! record at all). The study-level results (tables and figures over all jobs) are to come from
+//! [`crate::report`]: see [`reduce_results`], the single place they plug in.
+
+use std::fmt;
+
+use super::ledger::{JobRecord, JobStatus};
+use super::lock::JobLock;
+use super::plan::Plan;
+
+/// A job of the plan that is not done.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NotDone {
+    /// Index in plan order (`--job-index`).
+    pub index: usize,
+    pub id: String,
+    /// `failed`, `interrupted`, `running`, `pending` (no record), or `unreadable`.
+    pub state: String,
+    /// The failure reason, or what else is known.
+    pub note: String,
+}
+
+/// What `study reduce` found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReduceReport {
+    pub name: String,
+    pub jobs: usize,
+    /// Jobs not done, in plan order.
+    pub not_done: Vec<NotDone>,
+    /// What the study-level reduction produced, when every job is done.
+    pub results: Option<String>,
+}
+
+impl ReduceReport {
+    /// 0 when every job is done (and the results reduced), 1 otherwise.
+    pub fn exit_code(&self) -> u8 {
+        u8::from(!self.not_done.is_empty())
+    }
+}
+
+/// The recorded outcome of every job of the plan.
+pub fn check_outcomes(plan: &Plan) -> Vec<NotDone> {
+    let mut out = Vec::new();
+    for (index, job) in plan.jobs.iter().enumerate() {
+        let dir = plan.job_dir(&job.id);
+        let (state, note) = match JobRecord::read(&dir) {
+            Ok(Some(r)) if r.status == JobStatus::Done => continue,
+            Ok(Some(r)) => {
+                let state = match (r.status, JobLock::probe(&dir)) {
+                    (JobStatus::Running, None) => JobStatus::Interrupted,
+                    (s, _) => s,
+                };
+                let note = match state {
+                    JobStatus::Failed => r.failure.clone().unwrap_or_default(),
+                    _ => r.attempts.last().and_then(|a| a.outcome.clone()).unwrap_or_default(),
+                };
+                (state.to_string(), note)
+            }
+            Ok(None) => ("pending".to_owned(), "no job.json: never run".to_owned()),
+            Err(e) => ("unreadable".to_owned(), format!("{e:#}")),
+        };
+        out.push(NotDone { index, id: job.id.clone(), state, note });
+    }
+    out
+}
+
+/// The study-level reduction over the done jobs of `plan`: the hook that [`crate::report`]
+/// fills. Until it does, there is nothing to compute beyond the per-job analysis every job
+/// already stored, and this says so.
+// HOOK(report): replace the body with the call into `crate::report` (e.g.
+// `crate::report::reduce_study(plan)`), returning a one-line description of what it wrote.
+pub fn reduce_results(plan: &Plan) -> anyhow::Result<String> {
+    Ok(format!(
+        "every job's analysis is in {}/jobs/<id>/analysis/ (study-level report not built yet)",
+        plan.output.display()
+    ))
+}
+
+/// `study reduce`: checks the outcomes, and reduces the results if every job is done.
+pub fn reduce_study(plan: &Plan) -> anyhow::Result<ReduceReport> {
+    let not_done = check_outcomes(plan);
+    let results = if not_done.is_empty() { Some(reduce_results(plan)?) } else { None };
+    Ok(ReduceReport { name: plan.name().to_owned(), jobs: plan.jobs.len(), not_done, results })
+}
+
+impl fmt::Display for ReduceReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.not_done.is_empty() {
+            write!(f, "study {}: all {} jobs done", self.name, self.jobs)?;
+            if let Some(r) = &self.results {
+                write!(f, "; {r}")?;
+            }
+            return Ok(());
+        }
+        write!(
+            f,
+            "study {}: {} of {} jobs not done, nothing reduced:",
+            self.name,
+            self.not_done.len(),
+            self.jobs
+        )?;
+        for j in &self.not_done {
+            write!(f, "\n  job {} {}: {}", j.index, j.id, j.state)?;
+            if !j.note.is_empty() {
+                write!(f, " ({})", j.note)?;
+            }
+        }
+        write!(f, "\n(`study run` or `study slurm` on the same manifest and output runs them)")
+    }
+}
