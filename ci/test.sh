@@ -32,3 +32,15 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 "$venv/bin/python" -m pip install --quiet --disable-pip-version-check polars pandas pyarrow
 "$venv/bin/python" ci/check_outputs.py target/ci-quick
+
+echo "== study slurm on a single-node Slurm (ci/slurm-test.sh; skipped where Slurm cannot run)"
+set +e
+bash ci/slurm-test.sh
+rc=$?
+set -e
+if [[ $rc == 77 ]]; then
+    echo "(the Slurm integration test was SKIPPED, not passed)"
+elif [[ $rc != 0 ]]; then
+    echo "ci/slurm-test.sh failed (exit $rc)"
+    exit "$rc"
+fi
