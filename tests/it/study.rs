@@ -815,3 +815,63 @@ fn study_failed_job_is_recorded_does_not_stop_others_and_is_retried() {
     assert_eq!(record.attempts.len(), 2);
     assert!(record.attempts[1].reason.starts_with("retried after failure (pouring did not"));
 }
+
+/// What a Slurm array task does: `study run --job-index K` runs the K-th job only; SIGUSR1
+/// (Slurm's `--signal=B:USR1@<lead>` before a time limit) makes it checkpoint and exit
+/// non-zero; the next `--job-index K` resumes it to the files of an uninterrupted run.
+#[test]
+fn study_job_index_runs_one_job_and_sigusr1_checkpoints() {
+    let r = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("out");
+    // The tiny pile (plan index 1: `point-…` sorts after `hasty-…`) and a job that fails.
+    let text = tiny_manifest(400.0).replace(
+        r#"{ "name": "point", "protocol": "point_source", "replicas": 1 }"#,
+        r#"{ "name": "point", "protocol": "point_source", "replicas": 1 },
+    { "name": "hasty", "protocol": "line_source", "replicas": 1, "pour": { "max_time": 0.01 } }"#,
+    );
+    let file = dir.path().join("mixed.json");
+    std::fs::write(&file, text).unwrap();
+    let plan = Plan::load(&file, Some(&output)).unwrap();
+    let k = plan.jobs.iter().position(|j| j.group == "point").unwrap();
+    let point_dir = output.join("jobs").join(&plan.jobs[k].id);
+    let hasty_dir = output.join("jobs").join(&plan.jobs[1 - k].id);
+    let study = |index: usize| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_study"));
+        cmd.arg("run")
+            .arg(&file)
+            .arg("--output")
+            .arg(&output)
+            .args(["--threads-per-job", "1", "--progress", "lines"])
+            .args(["--checkpoint-interval", "0.05", "--job-index", &index.to_string()])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null());
+        cmd
+    };
+    // Out of range: an error, nothing run.
+    let status = study(2).status().unwrap();
+    assert!(!status.success());
+
+    let mut child = study(k).spawn().unwrap();
+    let running = std::cell::RefCell::new(&mut child);
+    let exited = || running.borrow_mut().try_wait().unwrap().is_some();
+    assert!(wait_for_checkpoint(&point_dir, &exited), "no checkpoint before the run ended");
+    let pid = child.id().to_string();
+    let kill = std::process::Command::new("kill").args(["-USR1", &pid]).status().unwrap();
+    assert!(kill.success());
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130), "{status:?}");
+    let record = JobRecord::read(&point_dir).unwrap().unwrap();
+    assert_eq!(record.status, JobStatus::Interrupted);
+    assert!(!hasty_dir.exists(), "--job-index ran another job");
+
+    let status = study(k).status().unwrap();
+    assert!(status.success(), "{status:?}");
+    let reference = parquet_files(&r.output.join("jobs").join(&plan.jobs[k].id));
+    assert_same_files(&reference, &parquet_files(&point_dir));
+    assert!(JobRecord::read(&point_dir).unwrap().unwrap().attempts[1].resumed_from.is_some());
+    assert!(!hasty_dir.exists(), "--job-index ran another job");
+    // The failing job: exit 1.
+    assert_eq!(study(1 - k).status().unwrap().code(), Some(1));
+    assert_eq!(JobRecord::read(&hasty_dir).unwrap().unwrap().status, JobStatus::Failed);
+}
