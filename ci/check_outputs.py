@@ -24,6 +24,8 @@ PARTICLE_COLUMNS = {
     **{c: pl.Float64 for c in ["x", "y", "theta", "vx", "vy", "omega", "area", "mass", "inertia"]},
     "vertices_x": pl.List(pl.Float64),
     "vertices_y": pl.List(pl.Float64),
+    # particle stress (issue 5), appended by the study's state writer
+    **{c: pl.Float64 for c in ["sxx", "sxy", "syx", "syy"]},
 }
 CONTACT_COLUMNS = {
     "i": pl.UInt32,

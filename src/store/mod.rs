@@ -35,7 +35,10 @@ use std::path::PathBuf;
 pub use atomic::{remove_stale_temporaries, write_atomic, write_atomic_with, TempFile};
 pub use checkpoint::{CheckpointDefect, CheckpointStore, LoadedCheckpoint, Which};
 pub use schema::{contacts_schema, particles_schema, SCHEMA_VERSION};
-pub use state::{read_state, write_state, StateMeta, CONTACTS_FILE, PARTICLES_FILE};
+pub use state::{
+    read_state, write_state, write_state_with_columns, ExtraColumn, StateMeta, CONTACTS_FILE,
+    PARTICLES_FILE,
+};
 pub use table::{read_table, read_table_checked, write_batches_atomic, write_table_atomic, Table};
 
 /// Errors of the storage layer. Every variant names the file it concerns.

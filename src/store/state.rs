@@ -151,9 +151,30 @@ fn format_exact(dir: &Path, key: &str, x: f64) -> Result<String> {
     }
 }
 
+/// A derived per-particle Float64 column appended to `particles.parquet` after the state's own
+/// columns (e.g. the particle stress `sxx`, `sxy`, `syx`, `syy`); readers ignore it.
+#[derive(Debug, Clone, Copy)]
+pub struct ExtraColumn<'a> {
+    pub name: &'a str,
+    /// One value per particle row.
+    pub values: &'a [f64],
+    pub unit: &'a str,
+    pub description: &'a str,
+}
+
 /// Writes `snap` as `dir/particles.parquet` then `dir/contacts.parquet`, each atomically.
 /// `dir` must exist. `meta.time`/`meta.gravity` must equal the snapshot's (bit for bit).
 pub fn write_state(dir: &Path, snap: &StateSnapshot, meta: &StateMeta) -> Result<()> {
+    write_state_with_columns(dir, snap, meta, &[])
+}
+
+/// [`write_state`] with derived particle columns appended to `particles.parquet`.
+pub fn write_state_with_columns(
+    dir: &Path,
+    snap: &StateSnapshot,
+    meta: &StateMeta,
+    extra: &[ExtraColumn<'_>],
+) -> Result<()> {
     if meta.time.to_bits() != snap.time.to_bits() {
         return Err(StoreError::inconsistent(
             dir,
@@ -170,15 +191,10 @@ pub fn write_state(dir: &Path, snap: &StateSnapshot, meta: &StateMeta) -> Result
 
     let particles_path = dir.join(PARTICLES_FILE);
     let batch = particles_batch(&particles_path, &snap.particles)?;
+    let (particle_schema, batch) = with_extra_columns(&particles_path, batch, extra)?;
     let mut metadata = common.clone();
     metadata.insert(keys::TABLE.into(), "particles".into());
-    let bytes = encode_parquet(
-        Vec::new(),
-        &particles_path,
-        &schema::particles_schema(),
-        &[batch],
-        &metadata,
-    )?;
+    let bytes = encode_parquet(Vec::new(), &particles_path, &particle_schema, &[batch], &metadata)?;
     let digest = blake3::hash(&bytes).to_hex().to_string();
     write_atomic(&particles_path, &bytes)?;
 
@@ -283,6 +299,51 @@ fn check_lengths(path: &Path, n: usize, columns: &[(&str, usize)]) -> Result<()>
 
 fn f64_column(values: &[f64]) -> ArrayRef {
     Arc::new(Float64Array::from(values.to_vec()))
+}
+
+/// Appends `extra` columns to a particles batch (and its schema).
+fn with_extra_columns(
+    path: &Path,
+    batch: RecordBatch,
+    extra: &[ExtraColumn<'_>],
+) -> Result<(arrow::datatypes::SchemaRef, RecordBatch)> {
+    let base = schema::particles_schema();
+    if extra.is_empty() {
+        return Ok((base, batch));
+    }
+    let mut fields: Vec<arrow::datatypes::FieldRef> = base.fields().iter().cloned().collect();
+    let mut columns = batch.columns().to_vec();
+    for c in extra {
+        if c.values.len() != batch.num_rows() {
+            return Err(StoreError::inconsistent(
+                path,
+                format!(
+                    "column {} has {} values for {} particles",
+                    c.name,
+                    c.values.len(),
+                    batch.num_rows()
+                ),
+            ));
+        }
+        if fields.iter().any(|f| f.name() == c.name) {
+            return Err(StoreError::inconsistent(
+                path,
+                format!("column {} is already present", c.name),
+            ));
+        }
+        fields.push(Arc::new(schema::field(
+            c.name,
+            arrow::datatypes::DataType::Float64,
+            c.unit,
+            c.description,
+        )));
+        columns.push(f64_column(c.values));
+    }
+    let schema =
+        Arc::new(arrow::datatypes::Schema::new_with_metadata(fields, base.metadata().clone()));
+    let batch =
+        RecordBatch::try_new(schema.clone(), columns).map_err(|e| StoreError::arrow(path, e))?;
+    Ok((schema, batch))
 }
 
 fn particles_batch(path: &Path, p: &ParticleTable) -> Result<RecordBatch> {

@@ -13,7 +13,9 @@ use super::lock::JobLock;
 use super::plan::PlannedJob;
 use super::provenance::{host_name, now_rfc3339, CodeVersion};
 use crate::protocol::{run_job, JobControl, JobError, Progress, RecordedState, StateSink};
-use crate::store::{remove_stale_temporaries, write_state, CheckpointStore, StateMeta};
+use crate::store::{
+    remove_stale_temporaries, write_state_with_columns, CheckpointStore, ExtraColumn, StateMeta,
+};
 
 /// Wall time between writes of `job.json` for progress alone.
 const PROGRESS_SAVE_INTERVAL: Duration = Duration::from_secs(5);
@@ -143,7 +145,23 @@ impl StateSink for DirSink<'_> {
         meta.extra.insert(keys::SEED.into(), self.job.spec.seed.to_string());
         meta.extra.insert(keys::FLOOR_TOP.into(), format!("{:?}", state.floor_top));
         meta.extra.insert(keys::REMOVED.into(), state.removed.to_string());
-        write_state(&dir, &state.snapshot, &meta)?;
+        // Particle stress σ^p = (1/A_p) Σ_c r^c ⊗ f^c (SPEC §7) as extra particle columns.
+        let stress = crate::analysis::particle_stress(&state.snapshot)?;
+        let describe = "particle stress (1/A_p) Σ_c r^c_a f^c_b, r from the centre of mass to the \
+                        contact point, f the force on the particle; compression negative";
+        let columns = [
+            ("sxx", &stress.sxx),
+            ("sxy", &stress.sxy),
+            ("syx", &stress.syx),
+            ("syy", &stress.syy),
+        ]
+        .map(|(name, values)| ExtraColumn {
+            name,
+            values,
+            unit: "N/m",
+            description: describe,
+        });
+        write_state_with_columns(&dir, &state.snapshot, &meta, &columns)?;
         {
             let mut record = self.record.borrow_mut();
             record.set_state(StateRecord::of(state));

@@ -541,6 +541,17 @@ fn study_tiny_run_writes_the_layout_and_skips_done_jobs() {
     assert_eq!(pre.metadata["sandpile.job_id"], job.id);
     assert_eq!(pre.metadata["sandpile.params"], job.spec_json());
     assert!(pre.metadata["sandpile.code_version"].starts_with("sandpile "));
+    // Particle stress columns (issue 5) equal the analysis of the stored state itself.
+    let (snap, _) = sandpile::store::read_state(&job_dir.join("pre")).unwrap();
+    let stress = sandpile::analysis::particle_stress(&snap).unwrap();
+    for (name, expected) in
+        [("sxx", &stress.sxx), ("sxy", &stress.sxy), ("syx", &stress.syx), ("syy", &stress.syy)]
+    {
+        let column = pre.batch.column_by_name(name).unwrap_or_else(|| panic!("no column {name}"));
+        let column = column.as_any().downcast_ref::<arrow::array::Float64Array>().unwrap();
+        assert_eq!(column.values().to_vec(), *expected, "column {name}");
+    }
+    assert!(stress.syy.iter().any(|s| *s < 0.0), "no compressed particle in a resting pile");
     let boxes = sandpile::store::read_table(&job_dir.join("analysis/boxes.parquet")).unwrap();
     assert_eq!(boxes.metadata["sandpile.table"], "boxes");
     assert_eq!(boxes.batch.num_rows(), analysis.box_rows);
