@@ -267,3 +267,69 @@ fn a_job_with_too_large_a_time_step_fails_naming_the_step_and_the_limit() {
     let msg = err.to_string();
     assert!(msg.contains("2e-4") && msg.contains("limit"), "{msg}");
 }
+
+/// SPEC §7 on a real resting pile: the floor carries the weight; the virial of the particle
+/// stresses obeys Σ_p A_p σ^p_yy = Σ_floor contacts s_y F_y − g Σ_p m_p y_p; and the bottom row
+/// of boxes carries −(g/L) Σ_p m_p clamp(y_p − floor_top, 0, L) (see
+/// `analysis::bottom_row_vertical_force` for why this, not the weight, is the exact statement).
+#[test]
+fn a_resting_pile_satisfies_the_stress_sum_rules() {
+    use sandpile::analysis::{
+        bottom_row_vertical_force, box_stress, floor_vertical_force, particle_stress,
+        AnalysisParams, NamedState,
+    };
+    for (label, states) in [("point", point_pile()), ("line", line_pile())] {
+        let pre = &states[0];
+        let snap = &pre.snapshot;
+        let p = &snap.particles;
+        let g = snap.gravity;
+        let movable: Vec<usize> = (0..p.len()).filter(|&k| !p.fixed[k]).collect();
+        let weight: f64 = movable.iter().map(|&k| p.mass[k] * g).sum();
+        let floor = floor_vertical_force(snap).unwrap();
+        assert!(
+            (floor - weight).abs() < 0.01 * weight,
+            "{label}: floor {floor} vs weight {weight}"
+        );
+
+        let stress = particle_stress(snap).unwrap();
+        let virial: f64 = movable.iter().map(|&k| p.area[k] * stress.syy[k]).sum();
+        let fixed: std::collections::BTreeSet<u32> =
+            (0..p.len()).filter(|&k| p.fixed[k]).map(|k| p.id[k]).collect();
+        let c = &snap.contacts;
+        let floor_moment: f64 = (0..c.len())
+            .map(|k| {
+                let on_movable = if fixed.contains(&c.i[k]) {
+                    c.fy[k]
+                } else if fixed.contains(&c.j[k]) {
+                    -c.fy[k]
+                } else {
+                    0.0
+                };
+                c.sy[k] * on_movable
+            })
+            .sum();
+        let height_moment: f64 = movable.iter().map(|&k| p.mass[k] * g * p.y[k]).sum();
+        let expected = floor_moment - height_moment;
+        assert!(
+            (virial - expected).abs() < 0.01 * height_moment,
+            "{label}: virial {virial} vs {expected}"
+        );
+
+        let params = AnalysisParams::default();
+        let grid = params.grid(6.8e-3, pre.floor_top);
+        let boxes = box_stress(NamedState { name: "pre", state: snap }, &grid).unwrap();
+        let bottom = bottom_row_vertical_force(&boxes, &grid);
+        let carried: f64 = movable
+            .iter()
+            .map(|&k| p.mass[k] * g * (p.y[k] - pre.floor_top).clamp(0.0, grid.side))
+            .sum::<f64>()
+            / grid.side;
+        eprintln!(
+            "{label}: bottom row {bottom:.4} N/m, expected −{carried:.4}, weight {weight:.4}"
+        );
+        assert!(
+            (bottom + carried).abs() < 0.05 * carried,
+            "{label}: bottom row {bottom} vs −{carried}"
+        );
+    }
+}
