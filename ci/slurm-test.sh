@@ -39,8 +39,11 @@ export SLURM_CONF SLURM_TEST_DIR
 trap 'bash ci/slurm-down.sh "$SLURM_TEST_DIR" || true' EXIT
 log "cluster up ($SLURM_TEST_DIR)"
 
-cargo build --release --quiet --bin study
-STUDY=$ROOT/target/release/study
+# Use the binary `cargo test --release` already built (ci/test.sh runs this after it): a plain
+# `cargo build` resolves dependency features without the dev-dependencies and would rebuild
+# half of arrow. Build only when it is missing (running this script on its own).
+STUDY=${STUDY:-$ROOT/target/release/study}
+[[ -x $STUDY ]] || cargo build --release --quiet --bin study
 MANIFEST=$ROOT/ci/studies/slurm-test.json
 W=$SLURM_TEST_DIR/study
 mkdir -p "$W"

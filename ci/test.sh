@@ -21,9 +21,12 @@ cargo test --release
 echo "== study run studies/quick.json (from scratch)"
 rm -rf target/ci-quick
 start=$(date +%s)
-cargo run --release --quiet -- run studies/quick.json --output target/ci-quick --progress lines
+# The binary `cargo test --release` built (a `cargo run` would resolve dependency features
+# without the dev-dependencies and rebuild half of arrow).
+study=target/release/study
+"$study" run studies/quick.json --output target/ci-quick --progress lines
 echo "quick study: $(( $(date +%s) - start )) s wall"
-cargo run --release --quiet -- status studies/quick.json --output target/ci-quick
+"$study" status studies/quick.json --output target/ci-quick
 
 echo "== Python check of the outputs (polars, pandas)"
 venv=target/ci-venv
