@@ -1,1 +1,278 @@
-//! report (to be built).
+//! Ensemble results of a study: the reducer, the figures and the report (issue 6). Reads stored
+//! outputs only (per-job analysis tables and recorded states), never live simulation state.
+//!
+//! # Pipeline
+//!
+//! ```text
+//! jobs (JobRecord, built by the caller from job.json)
+//!   → reduce        <output>/reduced/fields.parquet, profiles.parquet, summary.json
+//!   → write_figures <output>/figures/*.png          (reads reduced/*.parquet and states)
+//!   → write_report  <output>/report.md              (reads the summary; names the figures)
+//! ```
+//!
+//! [`run`] does all three; the CLI maps `study reduce` to [`reduce`] + [`write_figures`],
+//! `study report` to [`read_summary`] + [`write_report`], and calls [`run`] at the end of
+//! `study run`.
+//!
+//! # Ensemble statistics
+//!
+//! A *group* is the set of replicas of one manifest group. For every group, quantity and RVE box
+//! the reducer collects the value of each job that is done and whose analysis tables could be
+//! read, keeps the **finite** ones (a flagged strain box is NaN, a box a replica does not have
+//! is absent: neither counts), and stores
+//!
+//! ```text
+//! n = number of finite values,  mean = Σ v / n,
+//! sd = √(Σ (v − mean)² / (n − 1)),  sem = sd / √n   (NaN when n < 2).
+//! ```
+//!
+//! Jobs are taken in (group, replica, job id) order and sums run in that order, so the output is
+//! bit-identical on rerun whatever order the caller lists the jobs in. A job that failed, is not
+//! finished, or whose tables are missing or unreadable never contributes (it is not a zero); the
+//! summary counts and names it.
+//!
+//! # Sign conventions
+//!
+//! Stored means keep the analysis conventions (stress compression negative, strain extension
+//! positive). Figures and the dip measures show −u_yy and −σ (compression positive) and say so.
+
+pub mod colour;
+pub mod figures;
+pub mod reduce;
+#[allow(clippy::module_inception)]
+pub mod report;
+pub mod summary;
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::analysis::{AnalysisError, StrainMethod};
+use crate::protocol::params::ProtocolKind;
+use crate::store::StoreError;
+
+pub use figures::{figure_plan, write_figures, Figure, FigureKind};
+pub use reduce::{read_fields, reduce, FieldRow, FIELDS_FILE, PROFILES_FILE, REDUCED_DIR};
+pub use report::{write_report, REPORT_FILE};
+pub use summary::{read_summary, ReduceSummary, SUMMARY_FILE};
+
+/// Folder of the figures in an output directory.
+pub const FIGURES_DIR: &str = "figures";
+
+/// What the reducer needs to know about one job; the caller builds it from `job.json`, so that
+/// this module does not depend on that file's layout.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobRecord {
+    /// Job id (the name of its directory).
+    pub job_id: String,
+    /// Name of the manifest group the job belongs to.
+    pub group: String,
+    /// Pouring protocol of the group.
+    pub protocol: ProtocolKind,
+    /// Replica index within the group.
+    pub replica: u32,
+    /// The job directory (`<output>/jobs/<job_id>`), holding `analysis/` and one folder per
+    /// recorded state.
+    pub dir: PathBuf,
+    /// True when all states and the analysis tables are stored.
+    pub done: bool,
+    /// Why the job failed; `None` for a job that is done or simply not finished (pending,
+    /// running, interrupted).
+    pub failure: Option<String>,
+    /// What was measured on each recorded state, in recording order ("pre" first).
+    pub states: Vec<JobStateRecord>,
+}
+
+/// Measurements of one recorded state of a job, as stored in `job.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobStateRecord {
+    /// State name ("pre", "post", …), the folder name.
+    pub name: String,
+    /// Gravity of the state in m/s², when known.
+    pub gravity: Option<f64>,
+    /// Movable particles in the state, when known.
+    pub particles: Option<u64>,
+    /// Angle of repose of the state, degrees (`None` for a flank too short to fit).
+    pub left_deg: Option<f64>,
+    pub right_deg: Option<f64>,
+    pub mean_deg: Option<f64>,
+}
+
+/// What produced a reduced quantity: the `method` column of the reduced tables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FieldMethod {
+    /// Box stress of one state.
+    Stress,
+    /// Strain between two states by one of the four methods.
+    Cambou,
+    Cundall,
+    Liao,
+    Derivative,
+}
+
+impl FieldMethod {
+    /// The four strain methods, in output order.
+    pub const STRAINS: [FieldMethod; 4] =
+        [FieldMethod::Cambou, FieldMethod::Cundall, FieldMethod::Liao, FieldMethod::Derivative];
+
+    /// Name as stored in the `method` column.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            FieldMethod::Stress => "stress",
+            FieldMethod::Cambou => "cambou",
+            FieldMethod::Cundall => "cundall",
+            FieldMethod::Liao => "liao",
+            FieldMethod::Derivative => "derivative",
+        }
+    }
+
+    /// Parses a `method` column value.
+    pub fn parse(s: &str) -> Option<Self> {
+        [Self::Stress, Self::Cambou, Self::Cundall, Self::Liao, Self::Derivative]
+            .into_iter()
+            .find(|m| m.as_str() == s)
+    }
+
+    /// Name for figure legends and the report.
+    pub fn label(self) -> &'static str {
+        match self {
+            FieldMethod::Stress => "stress",
+            FieldMethod::Cambou => "Cambou",
+            FieldMethod::Cundall => "Cundall",
+            FieldMethod::Liao => "Liao",
+            FieldMethod::Derivative => "derivative",
+        }
+    }
+}
+
+impl From<StrainMethod> for FieldMethod {
+    fn from(m: StrainMethod) -> Self {
+        match m {
+            StrainMethod::Cambou => FieldMethod::Cambou,
+            StrainMethod::Cundall => FieldMethod::Cundall,
+            StrainMethod::Liao => FieldMethod::Liao,
+            StrainMethod::Derivative => FieldMethod::Derivative,
+        }
+    }
+}
+
+/// A reduced component: the `component` column of the reduced tables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Component {
+    /// Strain ∂u_x/∂x, ∂u_y/∂y, ½(∂u_x/∂y + ∂u_y/∂x) (extension positive), dimensionless.
+    Uxx,
+    Uyy,
+    Uxy,
+    /// Rotation ½(∂u_y/∂x − ∂u_x/∂y), counter-clockwise, rad (fields only).
+    Rotation,
+    /// Box stress in N/m, compression negative; `sxy` = branch x, force y.
+    Sxx,
+    Syy,
+    Sxy,
+    /// Box stress branch y, force x, N/m (fields only).
+    Syx,
+    /// Σ A_p / L² of the box (fields only).
+    SolidFraction,
+}
+
+impl Component {
+    /// Strain components, in output order.
+    pub const STRAIN: [Component; 4] =
+        [Component::Uxx, Component::Uyy, Component::Uxy, Component::Rotation];
+    /// Stress-table components, in output order.
+    pub const STRESS: [Component; 5] =
+        [Component::Sxx, Component::Syy, Component::Sxy, Component::Syx, Component::SolidFraction];
+
+    /// Name as stored in the `component` column.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Component::Uxx => "uxx",
+            Component::Uyy => "uyy",
+            Component::Uxy => "uxy",
+            Component::Rotation => "rotation",
+            Component::Sxx => "sxx",
+            Component::Syy => "syy",
+            Component::Sxy => "sxy",
+            Component::Syx => "syx",
+            Component::SolidFraction => "solid_fraction",
+        }
+    }
+
+    /// Parses a `component` column value.
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::STRAIN.into_iter().chain(Self::STRESS).find(|c| c.as_str() == s)
+    }
+
+    /// True for the six components of `profiles.parquet`.
+    pub fn in_profiles(self) -> bool {
+        !matches!(self, Component::Rotation | Component::Syx | Component::SolidFraction)
+    }
+
+    /// Unit of the stored value.
+    pub fn unit(self) -> &'static str {
+        match self {
+            Component::Uxx | Component::Uyy | Component::Uxy | Component::SolidFraction => "1",
+            Component::Rotation => "rad",
+            Component::Sxx | Component::Syy | Component::Sxy | Component::Syx => "N/m",
+        }
+    }
+}
+
+/// Why the reducer, a figure or the report could not be produced. Problems of single jobs
+/// (failed, unfinished, unreadable tables) are not errors: the summary reports them.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// Reading or writing a file failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// Analysing a recorded state (particle stress for the pile picture) failed.
+    #[error("{what}: {source}")]
+    Analysis {
+        what: String,
+        #[source]
+        source: AnalysisError,
+    },
+    /// The jobs contradict each other (e.g. one group with two protocols or two RVE grids).
+    #[error("inconsistent study: {0}")]
+    Inconsistent(String),
+    /// A stored reduced table or summary is not what this code writes.
+    #[error("{}: {problem}", path.display())]
+    Malformed { path: PathBuf, problem: String },
+    /// Drawing a figure failed.
+    #[error("figure {file}: {message}")]
+    Plot { file: String, message: String },
+    /// Creating a directory failed.
+    #[error("creating {}: {source}", path.display())]
+    CreateDir {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// Result of the report module.
+pub type Result<T, E = ReportError> = std::result::Result<T, E>;
+
+/// Creates `dir` and its parents.
+pub(crate) fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir)
+        .map_err(|source| ReportError::CreateDir { path: dir.to_path_buf(), source })
+}
+
+/// What [`run`] produced.
+#[derive(Debug, Clone)]
+pub struct ReportOutcome {
+    pub summary: ReduceSummary,
+    pub figures: Vec<Figure>,
+    pub report: PathBuf,
+}
+
+/// Reduces, draws every figure and writes the report: the call at the end of `study run`.
+pub fn run(output_dir: &Path, jobs: &[JobRecord]) -> Result<ReportOutcome> {
+    let summary = reduce(output_dir, jobs)?;
+    let figures = write_figures(output_dir, jobs, &summary)?;
+    let report = write_report(output_dir, &summary)?;
+    Ok(ReportOutcome { summary, figures, report })
+}

@@ -1,0 +1,486 @@
+//! `<output>/report.md`: the summary table against the paper's reported values, one section per
+//! group with its numbers and figures, and the definitions behind every number.
+//!
+//! # Verdicts
+//!
+//! Each comparison says `agrees`, `disagrees` or `undetermined` (with the reason), by these
+//! rules (the tolerances are ours; the paper gives the values without error bars):
+//!
+//! | item | paper | agrees when |
+//! |---|---|---|
+//! | angle of repose | about 28° (point source), 27° (line source) | \|mean − paper\| ≤ [`ANGLE_TOLERANCE_DEG`] |
+//! | dip of −u_yy (Cundall) | point source: dip | significant dip: R + 2δR < 1 |
+//! | | line source: no dip | no significant dip |
+//! | Cambou vs Cundall | within a few % | rel. RMS ≤ [`CAMBOU_MAX_REL_RMS`] |
+//! | Liao vs Cundall | deviates by 30–40 % | rel. RMS in [`LIAO_REL_RMS_RANGE`] |
+//! | piles built at different g | all stress components scale with g | max/min over groups of each peak stress / g ≤ 1 + [`SCALING_TOLERANCE`] |
+//! | gravity changed after building | σ_yy scales with g, σ_xx does not | \|σ_yy ratio / g ratio − 1\| ≤ tol and \|σ_xx ratio / g ratio − 1\| > tol |
+//!
+//! Gravity comparisons only use states whose gravity differs by at least a factor
+//! [`MIN_GRAVITY_RATIO`] (a 10 % change is too small to tell scaling from noise).
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use super::figures::figure_plan;
+use super::summary::{Dip, GroupSummary, ReduceSummary, Stat, StateSummary};
+use super::{FieldMethod, Result};
+use crate::protocol::params::ProtocolKind;
+use crate::store::write_atomic;
+
+/// File name of the report in the output directory.
+pub const REPORT_FILE: &str = "report.md";
+
+/// Largest accepted difference between our and the paper's angle of repose, degrees.
+pub const ANGLE_TOLERANCE_DEG: f64 = 2.0;
+/// Largest relative RMS difference of Cambou's bottom-row u_yy to Cundall's that counts as
+/// "within a few percent".
+pub const CAMBOU_MAX_REL_RMS: f64 = 0.10;
+/// Range of Liao's relative RMS difference that counts as "deviating by 30–40 %" (the paper's
+/// range widened by 10 points on each side).
+pub const LIAO_REL_RMS_RANGE: (f64, f64) = (0.20, 0.50);
+/// Relative tolerance for "scales with g".
+pub const SCALING_TOLERANCE: f64 = 0.15;
+/// Smallest gravity ratio between two states used to judge scaling with g.
+pub const MIN_GRAVITY_RATIO: f64 = 1.5;
+
+/// The paper's angles of repose, degrees.
+const PAPER_ANGLE_POINT: f64 = 28.0;
+const PAPER_ANGLE_LINE: f64 = 27.0;
+
+/// A verdict of one comparison.
+enum Verdict {
+    Agrees(String),
+    Disagrees(String),
+    Undetermined(String),
+}
+
+impl Verdict {
+    fn cell(&self) -> String {
+        match self {
+            Verdict::Agrees(why) => format!("**agrees** ({why})"),
+            Verdict::Disagrees(why) => format!("**disagrees** ({why})"),
+            Verdict::Undetermined(why) => format!("undetermined ({why})"),
+        }
+    }
+}
+
+/// One row of the comparison table.
+struct Comparison {
+    item: String,
+    group: String,
+    paper: String,
+    ours: String,
+    verdict: Verdict,
+}
+
+fn protocol_name(p: ProtocolKind) -> &'static str {
+    match p {
+        ProtocolKind::PointSource => "point source",
+        ProtocolKind::LineSource => "line source",
+    }
+}
+
+fn num(x: Option<f64>, digits: usize) -> String {
+    x.map_or_else(|| "—".to_owned(), |v| format!("{v:.digits$}"))
+}
+
+fn stat(s: &Stat, digits: usize, unit: &str) -> String {
+    match (s.mean, s.sd) {
+        (None, _) => "—".to_owned(),
+        (Some(m), Some(sd)) => format!("{m:.digits$} ± {sd:.digits$}{unit} (n = {})", s.n),
+        (Some(m), None) => format!("{m:.digits$}{unit} (n = {})", s.n),
+    }
+}
+
+fn percent(x: Option<f64>) -> String {
+    x.map_or_else(|| "—".to_owned(), |v| format!("{:.1} %", 100.0 * v))
+}
+
+fn dip_text(d: &Dip) -> String {
+    match (d.ratio, d.ratio_sem) {
+        (None, _) => "—".to_owned(),
+        (Some(r), Some(s)) => format!("R = {r:.3} ± {s:.3}"),
+        (Some(r), None) => format!("R = {r:.3} (no error estimate)"),
+    }
+}
+
+/// Cambou/Liao/… rel. RMS against Cundall in the first strain increment `s` of group `g`.
+fn rel_rms(g: &GroupSummary, k: usize, m: FieldMethod) -> Option<f64> {
+    g.strains[k].vs_cundall.iter().find(|a| a.method == m).and_then(|a| a.rel_rms)
+}
+
+fn comparisons(summary: &ReduceSummary) -> Vec<Comparison> {
+    let mut out = Vec::new();
+    for g in &summary.groups {
+        let proto = protocol_name(g.protocol);
+        if g.jobs.used == 0 {
+            out.push(Comparison {
+                item: "all items".into(),
+                group: g.group.clone(),
+                paper: "—".into(),
+                ours: "no job of this group could be used".into(),
+                verdict: Verdict::Undetermined("no data".into()),
+            });
+            continue;
+        }
+        // Angle of repose of the first (built) state.
+        if let Some(s) = g.states.first() {
+            let paper = match g.protocol {
+                ProtocolKind::PointSource => PAPER_ANGLE_POINT,
+                ProtocolKind::LineSource => PAPER_ANGLE_LINE,
+            };
+            let verdict = match s.angle_mean_deg.mean {
+                None => Verdict::Undetermined("no angle measured".into()),
+                Some(a) if (a - paper).abs() <= ANGLE_TOLERANCE_DEG => {
+                    Verdict::Agrees(format!("within ±{ANGLE_TOLERANCE_DEG}°"))
+                }
+                Some(a) => Verdict::Disagrees(format!("off by {:+.1}°", a - paper)),
+            };
+            out.push(Comparison {
+                item: format!("angle of repose ({proto}), state {}", s.state),
+                group: g.group.clone(),
+                paper: format!("about {paper}°"),
+                ours: stat(&s.angle_mean_deg, 1, "°"),
+                verdict,
+            });
+        }
+        for (k, s) in g.strains.iter().enumerate() {
+            let pair = format!("{} → {}", s.from_state, s.to_state);
+            let cundall = s.dip_neg_uyy.iter().find(|d| d.method == FieldMethod::Cundall);
+            let (paper, want_dip) = match g.protocol {
+                ProtocolKind::PointSource => ("dip below the apex", true),
+                ProtocolKind::LineSource => ("no dip", false),
+            };
+            let verdict = match cundall.map(|d| d.dip.dip) {
+                None => Verdict::Undetermined("no Cundall strain".into()),
+                Some(None) => Verdict::Undetermined("fewer than two piles or no centre box".into()),
+                Some(Some(dip)) if dip == want_dip => Verdict::Agrees(
+                    if dip { "significant dip" } else { "no significant dip" }.into(),
+                ),
+                Some(Some(dip)) => Verdict::Disagrees(
+                    if dip { "a significant dip" } else { "no significant dip" }.into(),
+                ),
+            };
+            out.push(Comparison {
+                item: format!("dip of −u_yy in the bottom row (Cundall), {pair}"),
+                group: g.group.clone(),
+                paper: format!("{paper} ({proto})"),
+                ours: cundall.map_or("—".into(), |d| dip_text(&d.dip)),
+                verdict,
+            });
+            let cambou = rel_rms(g, k, FieldMethod::Cambou);
+            out.push(Comparison {
+                item: format!("Cambou vs Cundall, bottom-row u_yy, {pair}"),
+                group: g.group.clone(),
+                paper: "within a few %".into(),
+                ours: format!("rel. RMS difference {}", percent(cambou)),
+                verdict: match cambou {
+                    None => Verdict::Undetermined("not computed".into()),
+                    Some(r) if r <= CAMBOU_MAX_REL_RMS => {
+                        Verdict::Agrees(format!("≤ {:.0} %", 100.0 * CAMBOU_MAX_REL_RMS))
+                    }
+                    Some(_) => Verdict::Disagrees(format!("> {:.0} %", 100.0 * CAMBOU_MAX_REL_RMS)),
+                },
+            });
+            let liao = rel_rms(g, k, FieldMethod::Liao);
+            let (lo, hi) = LIAO_REL_RMS_RANGE;
+            out.push(Comparison {
+                item: format!("Liao vs Cundall, bottom-row u_yy, {pair}"),
+                group: g.group.clone(),
+                paper: "deviates by 30–40 %".into(),
+                ours: format!("rel. RMS difference {}", percent(liao)),
+                verdict: match liao {
+                    None => Verdict::Undetermined("not computed".into()),
+                    Some(r) if (lo..=hi).contains(&r) => {
+                        Verdict::Agrees(format!("in {:.0}–{:.0} %", 100.0 * lo, 100.0 * hi))
+                    }
+                    Some(_) => {
+                        Verdict::Disagrees(format!("outside {:.0}–{:.0} %", 100.0 * lo, 100.0 * hi))
+                    }
+                },
+            });
+        }
+        out.extend(gravity_change(g));
+    }
+    out.extend(built_at_different_gravity(summary));
+    out
+}
+
+/// Peak stress / g of a state: (−σ_xx, −σ_yy, |σ_xy|) / g.
+fn peaks_over_g(s: &StateSummary) -> Option<[f64; 3]> {
+    let g = s.gravity.mean?;
+    Some([s.peaks.neg_sxx? / g, s.peaks.neg_syy? / g, s.peaks.abs_sxy? / g])
+}
+
+/// Within a group: states whose gravity was changed by a large factor after building.
+fn gravity_change(g: &GroupSummary) -> Vec<Comparison> {
+    let Some(pre) = g.states.first() else { return Vec::new() };
+    let (Some(g0), Some(p0)) = (pre.gravity.mean, peaks_over_g(pre)) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    for s in &g.states[1..] {
+        let (Some(g1), Some(p1)) = (s.gravity.mean, peaks_over_g(s)) else { continue };
+        let ratio = g1 / g0;
+        if ratio.max(1.0 / ratio) < MIN_GRAVITY_RATIO {
+            continue;
+        }
+        // (peak1/g1) / (peak0/g0) = (peak ratio) / (g ratio); 1 when the stress scales with g.
+        let rel = |c: usize| p1[c] / p0[c];
+        let (xx, yy) = (rel(0), rel(1));
+        let yy_scales = (yy - 1.0).abs() <= SCALING_TOLERANCE;
+        let xx_scales = (xx - 1.0).abs() <= SCALING_TOLERANCE;
+        let verdict = match (yy_scales, xx_scales) {
+            (true, false) => Verdict::Agrees("σ_yy scales, σ_xx does not".into()),
+            (true, true) => Verdict::Disagrees("σ_xx scales with g too".into()),
+            (false, _) => Verdict::Disagrees("σ_yy does not scale with g".into()),
+        };
+        out.push(Comparison {
+            item: format!(
+                "stress after changing g from {g0:.2} to {g1:.2} m/s² ({} → {})",
+                pre.state, s.state
+            ),
+            group: g.group.clone(),
+            paper: "σ_yy scales with g, σ_xx and σ_xy do not".into(),
+            ours: format!(
+                "(peak/g) ratio to {}: −σ_xx {xx:.2}, −σ_yy {yy:.2}, |σ_xy| {:.2}",
+                pre.state,
+                rel(2)
+            ),
+            verdict,
+        });
+    }
+    out
+}
+
+/// Across groups of one protocol built at different gravity: peak stresses / g of the first
+/// state.
+fn built_at_different_gravity(summary: &ReduceSummary) -> Vec<Comparison> {
+    let mut out = Vec::new();
+    for protocol in [ProtocolKind::PointSource, ProtocolKind::LineSource] {
+        let built: Vec<(&str, f64, [f64; 3])> = summary
+            .groups
+            .iter()
+            .filter(|g| g.protocol == protocol)
+            .filter_map(|g| {
+                let s = g.states.first()?;
+                Some((g.group.as_str(), s.gravity.mean?, peaks_over_g(s)?))
+            })
+            .collect();
+        let (gmin, gmax) = built
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x.1), b.max(x.1)));
+        if built.len() < 2 || gmax / gmin < MIN_GRAVITY_RATIO {
+            continue;
+        }
+        let spread = |c: usize| {
+            let (lo, hi) = built.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+                (a.min(x.2[c]), b.max(x.2[c]))
+            });
+            hi / lo
+        };
+        let spreads = [spread(0), spread(1), spread(2)];
+        let all = spreads.iter().all(|s| *s <= 1.0 + SCALING_TOLERANCE);
+        out.push(Comparison {
+            item: format!(
+                "piles built at g = {gmin:.2} … {gmax:.2} m/s² ({})",
+                protocol_name(protocol)
+            ),
+            group: built.iter().map(|b| b.0).collect::<Vec<_>>().join(", "),
+            paper: "all stress components scale with g".into(),
+            ours: format!(
+                "max/min of peak/g over groups: −σ_xx {:.2}, −σ_yy {:.2}, |σ_xy| {:.2}",
+                spreads[0], spreads[1], spreads[2]
+            ),
+            verdict: if all {
+                Verdict::Agrees(format!("all within {:.0} %", 100.0 * SCALING_TOLERANCE))
+            } else {
+                Verdict::Disagrees(format!("not all within {:.0} %", 100.0 * SCALING_TOLERANCE))
+            },
+        });
+    }
+    out
+}
+
+/// Escapes `|` in a table cell.
+fn cell(s: &str) -> String {
+    s.replace('|', "\\|")
+}
+
+/// Writes `<output>/report.md` atomically from the summary and returns its path. Figures are
+/// those of [`figure_plan`]; one not (yet) drawn is named with a note instead of an image.
+pub fn write_report(output_dir: &Path, summary: &ReduceSummary) -> Result<PathBuf> {
+    let mut md = String::new();
+    let j = &summary.jobs;
+    let _ = writeln!(md, "# Study report\n");
+    let _ = writeln!(
+        md,
+        "Ensemble results of this study next to those of Roul, Schinner & Kassner (2011), \
+         *Stress and strain under 2D sand piles*. Means are over the replicas (piles) of each \
+         group; ± gives one standard deviation for per-pile quantities (angles, counts) and one \
+         standard error of the mean for profiles and dips.\n"
+    );
+    let _ = writeln!(
+        md,
+        "Jobs: **{} used** of {} listed; {} missing ({} failed, {} unfinished, {} with \
+         unreadable analysis tables). Missing jobs are left out of every mean, never counted as \
+         zero.\n",
+        j.used, j.listed, j.missing, j.failed, j.unfinished, j.unreadable
+    );
+
+    let _ = writeln!(md, "## Comparison with the paper\n");
+    let _ = writeln!(md, "| item | group | paper | this run | verdict |");
+    let _ = writeln!(md, "|---|---|---|---|---|");
+    for c in comparisons(summary) {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} |",
+            cell(&c.item),
+            cell(&c.group),
+            cell(&c.paper),
+            cell(&c.ours),
+            cell(&c.verdict.cell())
+        );
+    }
+    let _ = writeln!(md);
+
+    let plan = figure_plan(summary);
+    for g in &summary.groups {
+        group_section(&mut md, output_dir, g, &plan);
+    }
+    notes(&mut md);
+
+    let path = output_dir.join(REPORT_FILE);
+    write_atomic(&path, md.as_bytes())?;
+    Ok(path)
+}
+
+fn group_section(
+    md: &mut String,
+    output_dir: &Path,
+    g: &GroupSummary,
+    plan: &[super::figures::Figure],
+) {
+    let _ = writeln!(md, "## Group `{}` ({})\n", g.group, protocol_name(g.protocol));
+    let _ = writeln!(
+        md,
+        "{} of {} jobs used (eligible boxes rest on at least {} replicas).",
+        g.jobs.used, g.jobs.listed, g.min_replicas
+    );
+    for p in &g.failed_jobs {
+        let _ = writeln!(md, "- failed: `{}`: {}", p.job_id, p.reason);
+    }
+    for id in &g.unfinished_jobs {
+        let _ = writeln!(md, "- not finished: `{id}`");
+    }
+    for p in &g.unreadable_jobs {
+        let _ = writeln!(md, "- analysis tables unreadable: `{}`: {}", p.job_id, p.reason);
+    }
+    let _ = writeln!(md);
+
+    if !g.states.is_empty() {
+        let _ = writeln!(
+            md,
+            "| state | g (m/s²) | particles | angle left | angle right | angle mean | \
+             −σ_yy dip (bottom row) | peak −σ_xx (N/m) | peak −σ_yy (N/m) | peak \\|σ_xy\\| (N/m) |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+        for s in &g.states {
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                s.state,
+                stat(&s.gravity, 2, ""),
+                stat(&s.particles, 0, ""),
+                stat(&s.angle_left_deg, 1, "°"),
+                stat(&s.angle_right_deg, 1, "°"),
+                stat(&s.angle_mean_deg, 1, "°"),
+                dip_text(&s.dip_neg_syy),
+                num(s.peaks.neg_sxx, 1),
+                num(s.peaks.neg_syy, 1),
+                num(s.peaks.abs_sxy, 1),
+            );
+        }
+        let _ = writeln!(md);
+    }
+    for s in &g.strains {
+        let _ = writeln!(md, "Strain {} → {}, bottom row:\n", s.from_state, s.to_state);
+        let _ = writeln!(
+            md,
+            "| method | −u_yy at x = 0 | max −u_yy (at x) | dip ratio R | significant dip | \
+             rel. RMS vs Cundall | max rel. vs Cundall | boxes compared |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+        for d in &s.dip_neg_uyy {
+            let a = s.vs_cundall.iter().find(|a| a.method == d.method);
+            let sci = |x: Option<f64>| x.map_or_else(|| "—".to_owned(), |v| format!("{v:.3e}"));
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} ({} m) | {} | {} | {} | {} | {} |",
+                d.method.label(),
+                sci(d.dip.centre),
+                sci(d.dip.max),
+                num(d.dip.x_max, 3),
+                dip_text(&d.dip),
+                d.dip.dip.map_or("—", |b| if b { "yes" } else { "no" }),
+                a.map_or("reference".to_owned(), |a| percent(a.rel_rms)),
+                a.map_or("—".to_owned(), |a| percent(a.max_rel)),
+                a.map_or("—".to_owned(), |a| a.boxes.to_string()),
+            );
+        }
+        let _ = writeln!(md);
+    }
+
+    for f in plan.iter().filter(|f| figure_group(f) == g.group) {
+        if output_dir.join(&f.file).is_file() {
+            let _ = writeln!(md, "![{}]({})\n", f.caption, f.file);
+            let _ = writeln!(md, "*{}* (`{}`)\n", f.caption, f.file);
+        } else {
+            let _ = writeln!(md, "Figure `{}` is not drawn yet (run `study reduce`).\n", f.file);
+        }
+    }
+}
+
+fn figure_group(f: &super::figures::Figure) -> &str {
+    use super::figures::FigureKind as K;
+    match &f.kind {
+        K::StrainProfile { group, .. }
+        | K::StressMaps { group, .. }
+        | K::Pile { group, .. }
+        | K::MuEff { group } => group,
+    }
+}
+
+fn notes(md: &mut String) {
+    let _ = writeln!(md, "## Definitions\n");
+    for line in [
+        "Signs: the analysis stores stress with compression negative and strain with extension \
+         positive; this report and the figures show −σ and −u_yy, compression positive.",
+        "Ensemble mean of a box: over the replicas with a finite value there (a flagged strain \
+         box is NaN and does not count); s.e.m. = sd/√n with the sample sd, undefined for n < 2. \
+         Eligible boxes rest on at least ⌈N/2⌉ of the N used replicas; maxima, dips and method \
+         comparisons use eligible boxes only.",
+        "Dip ratio R = c/M on the bottom-row profile of −u_yy or −σ_yy: c at the centre box \
+         (x = 0), M the largest eligible value. δR = √(s_c² + R² s_M²)/|M| from the standard \
+         errors of the two boxes (independent); R = 1 exactly when the maximum is the centre. A \
+         dip is significant when R + 2δR < 1.",
+        "Relative RMS difference to Cundall: √(Σ(u_yy^m − u_yy^Cundall)² / Σ(u_yy^Cundall)²) over \
+         the eligible bottom-row boxes both methods have; max rel. = max|difference| / \
+         max|u_yy^Cundall|.",
+        "Angle of repose: per pile the mean of the left and right base angles fitted to the \
+         surface, then mean ± sd over piles.",
+    ] {
+        let _ = writeln!(md, "- {line}");
+    }
+    let _ = writeln!(
+        md,
+        "- Tolerances of the verdicts: angle ±{ANGLE_TOLERANCE_DEG}°; Cambou ≤ {:.0} %; Liao \
+         {:.0}–{:.0} %; scaling with g within {:.0} %, judged only between states whose gravity \
+         differs by a factor ≥ {MIN_GRAVITY_RATIO}.",
+        100.0 * CAMBOU_MAX_REL_RMS,
+        100.0 * LIAO_REL_RMS_RANGE.0,
+        100.0 * LIAO_REL_RMS_RANGE.1,
+        100.0 * SCALING_TOLERANCE
+    );
+}

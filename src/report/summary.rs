@@ -1,0 +1,479 @@
+//! `<output>/reduced/summary.json`: per group, the job counts, angle of repose, particle
+//! counts, the dip measures and the agreement between strain methods.
+//!
+//! # Eligible boxes
+//!
+//! Boxes near the toe of a pile are present in only some replicas and are noisy. Maxima, dips
+//! and method comparisons use only the **eligible** boxes: those whose ensemble mean rests on at
+//! least `min_replicas` = max(1, ⌈N/2⌉) replicas, N the number of jobs of the group that were
+//! used.
+//!
+//! # Dip measure
+//!
+//! On the bottom-row ensemble profile of f = −u_yy (per strain method) or f = −σ_yy (per
+//! state), both compression positive: c = f at the centre box (ix = 0, on the pile axis),
+//! M = f at the eligible box where f is largest (at x_max), and the ratio R = c/M. A pile
+//! without a dip has its maximum at the centre, R = 1; a dip gives R < 1.
+//!
+//! The uncertainty is first-order error propagation from the standard errors s_c, s_M of the
+//! two box means, treated as independent (they are different boxes):
+//!
+//! ```text
+//! δR = √(s_c² + R² s_M²) / |M|.
+//! ```
+//!
+//! When the maximum is the centre box itself, R = 1 by construction and δR = 0. The maximum of
+//! a noisy profile is biased upwards, so R is biased slightly low; the dip is called
+//! significant (`dip = true`) only when R + 2δR < 1, and `dip` is null when δR is unknown
+//! (fewer than two replicas).
+//!
+//! # Method agreement
+//!
+//! For each strain increment and method m, over the eligible bottom-row boxes where both m and
+//! Cundall have a value:
+//!
+//! ```text
+//! rel_rms = √(Σ_x (u_yy^m − u_yy^Cundall)²  /  Σ_x (u_yy^Cundall)²),
+//! max_rel = max_x |u_yy^m − u_yy^Cundall|  /  max_x |u_yy^Cundall|.
+//! ```
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use super::reduce::{mean_sem, FieldRow, REDUCED_DIR, REDUCED_FORMAT};
+use super::{Component, FieldMethod, JobRecord, ReportError, Result};
+use crate::protocol::params::ProtocolKind;
+use crate::store::write_atomic;
+
+/// File name of the summary in `<output>/reduced/`.
+pub const SUMMARY_FILE: &str = "summary.json";
+
+/// The whole summary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReduceSummary {
+    /// Layout version of this file.
+    pub format: u32,
+    /// Jobs over all groups.
+    pub jobs: JobCounts,
+    /// Groups by name.
+    pub groups: Vec<GroupSummary>,
+}
+
+/// How many jobs were listed and what became of them. `missing` = `listed` − `used`
+/// = `failed` + `unfinished` + `unreadable`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobCounts {
+    pub listed: usize,
+    /// Done, with readable analysis tables: the jobs averaged.
+    pub used: usize,
+    pub missing: usize,
+    /// Recorded as failed.
+    pub failed: usize,
+    /// Not finished (pending, running, interrupted).
+    pub unfinished: usize,
+    /// Done, but the analysis tables are missing or unreadable.
+    pub unreadable: usize,
+}
+
+/// A job left out, and why.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobProblem {
+    pub job_id: String,
+    pub reason: String,
+}
+
+/// Mean ± sample standard deviation over replicas (`sd` null for n < 2, both null for n = 0).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stat {
+    pub mean: Option<f64>,
+    pub sd: Option<f64>,
+    pub n: u32,
+}
+
+impl Stat {
+    /// Of the finite values among `values`.
+    pub fn of(values: impl IntoIterator<Item = f64>) -> Self {
+        let v: Vec<f64> = values.into_iter().collect();
+        let (mean, sem, n) = mean_sem(&v);
+        Stat { mean: finite(mean), sd: finite(sem * f64::from(n).sqrt()), n }
+    }
+}
+
+/// The dip measure of one bottom-row profile (module documentation).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Dip {
+    /// c and its standard error (compression positive).
+    pub centre: Option<f64>,
+    pub centre_sem: Option<f64>,
+    /// M, its standard error and the box centre x_max in m.
+    pub max: Option<f64>,
+    pub max_sem: Option<f64>,
+    pub x_max: Option<f64>,
+    /// R = c/M and δR.
+    pub ratio: Option<f64>,
+    pub ratio_sem: Option<f64>,
+    /// R + 2δR < 1; null when δR is unknown.
+    pub dip: Option<bool>,
+}
+
+/// Largest compressive stresses of a state over the eligible boxes of the ensemble-mean field,
+/// N/m: max(−σ_xx), max(−σ_yy), max|σ_xy|.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StressPeaks {
+    pub neg_sxx: Option<f64>,
+    pub neg_syy: Option<f64>,
+    pub abs_sxy: Option<f64>,
+}
+
+/// One recorded state of a group.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StateSummary {
+    pub state: String,
+    /// Gravity in m/s².
+    pub gravity: Stat,
+    /// Movable particles.
+    pub particles: Stat,
+    /// Angle of repose in degrees: left flank, right flank, their mean.
+    pub angle_left_deg: Stat,
+    pub angle_right_deg: Stat,
+    pub angle_mean_deg: Stat,
+    /// Dip of −σ_yy in the bottom row.
+    pub dip_neg_syy: Dip,
+    pub peaks: StressPeaks,
+}
+
+/// Dip of −u_yy of one method.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MethodDip {
+    pub method: FieldMethod,
+    pub dip: Dip,
+}
+
+/// Bottom-row u_yy of one method against Cundall's (module documentation).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MethodAgreement {
+    pub method: FieldMethod,
+    pub rel_rms: Option<f64>,
+    pub max_rel: Option<f64>,
+    /// Boxes compared.
+    pub boxes: u32,
+}
+
+/// One strain increment of a group.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StrainSummary {
+    pub from_state: String,
+    pub to_state: String,
+    /// Per method, in method order.
+    pub dip_neg_uyy: Vec<MethodDip>,
+    /// Per method other than Cundall.
+    pub vs_cundall: Vec<MethodAgreement>,
+}
+
+/// One manifest group.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GroupSummary {
+    pub group: String,
+    pub protocol: ProtocolKind,
+    pub jobs: JobCounts,
+    /// The jobs averaged, in replica order.
+    pub used_jobs: Vec<String>,
+    pub failed_jobs: Vec<JobProblem>,
+    pub unfinished_jobs: Vec<String>,
+    pub unreadable_jobs: Vec<JobProblem>,
+    /// Fewest replicas an eligible box rests on.
+    pub min_replicas: u32,
+    /// "pre" first, then by name.
+    pub states: Vec<StateSummary>,
+    pub strains: Vec<StrainSummary>,
+}
+
+impl ReduceSummary {
+    /// The group called `name`.
+    pub fn group(&self, name: &str) -> Option<&GroupSummary> {
+        self.groups.iter().find(|g| g.group == name)
+    }
+}
+
+fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+/// Builds the summary. `jobs` are sorted by (group, replica, job id); `used` is the subset
+/// that was averaged, `unreadable` the done jobs whose tables could not be read; `rows` are the
+/// reduced fields.
+pub(crate) fn summarise(
+    jobs: &[&JobRecord],
+    used: &[&JobRecord],
+    unreadable: &[JobProblem],
+    rows: &[FieldRow],
+) -> Result<ReduceSummary> {
+    let mut names: Vec<&str> = jobs.iter().map(|j| j.group.as_str()).collect();
+    names.dedup();
+    let mut groups = Vec::new();
+    let mut total = JobCounts::default();
+    for name in names {
+        let in_group = |j: &&&JobRecord| j.group == name;
+        let listed: Vec<&JobRecord> = jobs.iter().filter(in_group).copied().collect();
+        let protocol = listed[0].protocol;
+        if let Some(j) = listed.iter().find(|j| j.protocol != protocol) {
+            return Err(ReportError::Inconsistent(format!(
+                "group {name}: job {} has protocol {:?}, job {} has {:?}",
+                listed[0].job_id, protocol, j.job_id, j.protocol
+            )));
+        }
+        let used: Vec<&JobRecord> = used.iter().filter(in_group).copied().collect();
+        let failed: Vec<JobProblem> = listed
+            .iter()
+            .filter(|j| !j.done && j.failure.is_some())
+            .map(|j| JobProblem {
+                job_id: j.job_id.clone(),
+                reason: j.failure.clone().unwrap_or_default(),
+            })
+            .collect();
+        let unfinished: Vec<String> = listed
+            .iter()
+            .filter(|j| !j.done && j.failure.is_none())
+            .map(|j| j.job_id.clone())
+            .collect();
+        let unreadable: Vec<JobProblem> = unreadable
+            .iter()
+            .filter(|p| listed.iter().any(|j| j.job_id == p.job_id))
+            .cloned()
+            .collect();
+        let counts = JobCounts {
+            listed: listed.len(),
+            used: used.len(),
+            missing: listed.len() - used.len(),
+            failed: failed.len(),
+            unfinished: unfinished.len(),
+            unreadable: unreadable.len(),
+        };
+        total.listed += counts.listed;
+        total.used += counts.used;
+        total.missing += counts.missing;
+        total.failed += counts.failed;
+        total.unfinished += counts.unfinished;
+        total.unreadable += counts.unreadable;
+
+        let min_replicas = (used.len() as u32).div_ceil(2).max(1);
+        let rows: Vec<&FieldRow> = rows.iter().filter(|r| r.group == name).collect();
+        groups.push(GroupSummary {
+            group: name.to_owned(),
+            protocol,
+            jobs: counts,
+            used_jobs: used.iter().map(|j| j.job_id.clone()).collect(),
+            failed_jobs: failed,
+            unfinished_jobs: unfinished,
+            unreadable_jobs: unreadable,
+            min_replicas,
+            states: state_summaries(&used, &rows, min_replicas),
+            strains: strain_summaries(&rows, min_replicas),
+        });
+    }
+    Ok(ReduceSummary { format: REDUCED_FORMAT, jobs: total, groups })
+}
+
+/// "pre" first, then by name.
+fn state_order(a: &str, b: &str) -> std::cmp::Ordering {
+    (a != "pre", a).cmp(&(b != "pre", b))
+}
+
+fn state_summaries(used: &[&JobRecord], rows: &[&FieldRow], min: u32) -> Vec<StateSummary> {
+    let mut names: Vec<&str> = rows
+        .iter()
+        .filter(|r| r.method == FieldMethod::Stress)
+        .map(|r| r.from_state.as_str())
+        .chain(used.iter().flat_map(|j| j.states.iter().map(|s| s.name.as_str())))
+        .collect();
+    names.sort_by(|a, b| state_order(a, b));
+    names.dedup();
+    names
+        .into_iter()
+        .map(|state| {
+            let records: Vec<_> =
+                used.iter().filter_map(|j| j.states.iter().find(|s| s.name == state)).collect();
+            let stat = |f: &dyn Fn(&super::JobStateRecord) -> Option<f64>| {
+                Stat::of(records.iter().filter_map(|s| f(s)))
+            };
+            let stress = |c: Component| -> Vec<&FieldRow> {
+                rows.iter()
+                    .filter(|r| {
+                        r.method == FieldMethod::Stress && r.from_state == state && r.component == c
+                    })
+                    .copied()
+                    .collect()
+            };
+            let (sxx, syy, sxy) =
+                (stress(Component::Sxx), stress(Component::Syy), stress(Component::Sxy));
+            let bottom_syy: Vec<&FieldRow> = syy.iter().filter(|r| r.iy == 0).copied().collect();
+            let peak = |rows: &[&FieldRow], f: fn(f64) -> f64| {
+                finite(
+                    rows.iter()
+                        .filter(|r| r.n >= min && r.mean.is_finite())
+                        .map(|r| f(r.mean))
+                        .fold(f64::NEG_INFINITY, f64::max),
+                )
+            };
+            StateSummary {
+                state: state.to_owned(),
+                gravity: stat(&|s| s.gravity),
+                particles: stat(&|s| s.particles.map(|p| p as f64)),
+                angle_left_deg: stat(&|s| s.left_deg),
+                angle_right_deg: stat(&|s| s.right_deg),
+                angle_mean_deg: stat(&|s| s.mean_deg),
+                dip_neg_syy: dip(&bottom_syy, min),
+                peaks: StressPeaks {
+                    neg_sxx: peak(&sxx, |v| -v),
+                    neg_syy: peak(&syy, |v| -v),
+                    abs_sxy: peak(&sxy, f64::abs),
+                },
+            }
+        })
+        .collect()
+}
+
+fn strain_summaries(rows: &[&FieldRow], min: u32) -> Vec<StrainSummary> {
+    let mut pairs: Vec<(&str, &str)> = rows
+        .iter()
+        .filter_map(|r| r.to_state.as_deref().map(|to| (r.from_state.as_str(), to)))
+        .collect();
+    pairs.sort_by(|a, b| state_order(a.0, b.0).then(state_order(a.1, b.1)));
+    pairs.dedup();
+    pairs
+        .into_iter()
+        .map(|(from, to)| {
+            let bottom_uyy = |m: FieldMethod| -> Vec<&FieldRow> {
+                rows.iter()
+                    .filter(|r| {
+                        r.method == m
+                            && r.from_state == from
+                            && r.to_state.as_deref() == Some(to)
+                            && r.component == Component::Uyy
+                            && r.iy == 0
+                    })
+                    .copied()
+                    .collect()
+            };
+            let present: Vec<FieldMethod> =
+                FieldMethod::STRAINS.into_iter().filter(|m| !bottom_uyy(*m).is_empty()).collect();
+            let cundall = bottom_uyy(FieldMethod::Cundall);
+            StrainSummary {
+                from_state: from.to_owned(),
+                to_state: to.to_owned(),
+                dip_neg_uyy: present
+                    .iter()
+                    .map(|&m| MethodDip { method: m, dip: dip(&bottom_uyy(m), min) })
+                    .collect(),
+                vs_cundall: present
+                    .iter()
+                    .filter(|&&m| m != FieldMethod::Cundall)
+                    .map(|&m| agreement(m, &bottom_uyy(m), &cundall, min))
+                    .collect(),
+            }
+        })
+        .collect()
+}
+
+/// The dip measure of a bottom-row profile (rows of one quantity with iy = 0), on −mean.
+pub(crate) fn dip(rows: &[&FieldRow], min: u32) -> Dip {
+    let eligible: Vec<&FieldRow> =
+        rows.iter().filter(|r| r.n >= min && r.mean.is_finite()).copied().collect();
+    let centre = eligible.iter().find(|r| r.ix == 0);
+    let top = eligible.iter().fold(None::<&FieldRow>, |best, r| match best {
+        Some(b) if -b.mean >= -r.mean => Some(b),
+        _ => Some(r),
+    });
+    let mut d = Dip {
+        centre: centre.map(|r| -r.mean),
+        centre_sem: centre.and_then(|r| finite(r.sem)),
+        max: top.map(|r| -r.mean),
+        max_sem: top.and_then(|r| finite(r.sem)),
+        x_max: top.map(|r| r.x),
+        ..Dip::default()
+    };
+    let (Some(c), Some(t)) = (centre, top) else { return d };
+    let (cv, mv) = (-c.mean, -t.mean);
+    if mv <= 0.0 {
+        return d;
+    }
+    let ratio = cv / mv;
+    d.ratio = Some(ratio);
+    if t.ix == 0 {
+        d.ratio_sem = Some(0.0);
+        d.dip = Some(false);
+    } else if c.sem.is_finite() && t.sem.is_finite() {
+        let sem = (c.sem * c.sem + ratio * ratio * t.sem * t.sem).sqrt() / mv;
+        d.ratio_sem = Some(sem);
+        d.dip = Some(ratio + 2.0 * sem < 1.0);
+    }
+    d
+}
+
+/// Method `m`'s bottom-row u_yy against Cundall's.
+fn agreement(
+    m: FieldMethod,
+    rows: &[&FieldRow],
+    cundall: &[&FieldRow],
+    min: u32,
+) -> MethodAgreement {
+    let ok = |r: &FieldRow| r.n >= min && r.mean.is_finite();
+    let pairs: Vec<(f64, f64)> = rows
+        .iter()
+        .filter(|r| ok(r))
+        .filter_map(|r| cundall.iter().find(|c| c.ix == r.ix && ok(c)).map(|c| (r.mean, c.mean)))
+        .collect();
+    let diff2: f64 = pairs.iter().map(|(a, c)| (a - c) * (a - c)).sum();
+    let ref2: f64 = pairs.iter().map(|(_, c)| c * c).sum();
+    let max_diff = pairs.iter().map(|(a, c)| (a - c).abs()).fold(0.0, f64::max);
+    let max_ref = pairs.iter().map(|(_, c)| c.abs()).fold(0.0, f64::max);
+    let any = !pairs.is_empty();
+    MethodAgreement {
+        method: m,
+        rel_rms: if any { finite((diff2 / ref2).sqrt()) } else { None },
+        max_rel: if any { finite(max_diff / max_ref) } else { None },
+        boxes: pairs.len() as u32,
+    }
+}
+
+/// Writes `<output>/reduced/summary.json` atomically (pretty JSON, trailing newline).
+pub(crate) fn write_summary(output_dir: &Path, summary: &ReduceSummary) -> Result<()> {
+    let mut text = serde_json::to_vec_pretty(summary).expect("the summary serialises");
+    text.push(b'\n');
+    write_atomic(&output_dir.join(REDUCED_DIR).join(SUMMARY_FILE), &text)?;
+    Ok(())
+}
+
+/// Reads `<output>/reduced/summary.json` (for `study report` without reducing again).
+pub fn read_summary(output_dir: &Path) -> Result<ReduceSummary> {
+    let path = output_dir.join(REDUCED_DIR).join(SUMMARY_FILE);
+    let text = std::fs::read(&path).map_err(|e| ReportError::Store(io_error(&path, e)))?;
+    let summary: ReduceSummary = serde_json::from_slice(&text)
+        .map_err(|e| ReportError::Malformed { path: path.clone(), problem: e.to_string() })?;
+    if summary.format > REDUCED_FORMAT {
+        return Err(ReportError::Malformed {
+            path,
+            problem: format!(
+                "format {} is newer than this build's {REDUCED_FORMAT}",
+                summary.format
+            ),
+        });
+    }
+    Ok(summary)
+}
+
+fn io_error(path: &Path, source: std::io::Error) -> crate::store::StoreError {
+    crate::store::StoreError::Io { op: "reading", path: path.to_path_buf(), source }
+}
