@@ -458,7 +458,7 @@ fn notes(md: &mut String) {
         "Signs: the analysis stores stress with compression negative and strain with extension \
          positive; this report and the figures show −σ and −u_yy, compression positive.",
         "Ensemble mean of a box: over the replicas with a finite value there (a flagged strain \
-         box is NaN and does not count); s.e.m. = sd/√n with the sample sd, undefined for n < 2. \
+         box has no value and does not count); s.e.m. = sd/√n with the sample sd, undefined for n < 2. \
          Eligible boxes rest on at least ⌈N/2⌉ of the N used replicas; maxima, dips and method \
          comparisons use eligible boxes only.",
         "Dip ratio R = c/M on the bottom-row profile of −u_yy or −σ_yy: c at the centre box \

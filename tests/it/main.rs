@@ -3,4 +3,5 @@ mod analysis;
 mod engine;
 mod geometry;
 mod protocol;
+mod report;
 mod store;

@@ -1,0 +1,707 @@
+//! report tests: the reducer on synthetic analysis tables with known ensemble statistics,
+//! missing and failed jobs, determinism, the figures (PNG size) and the report.
+//!
+//! The per-job tables are written here with the column names and types of issue 5 spelled out
+//! independently of the code that writes them in a study, so that a change of that layout
+//! which the reducer does not follow fails a test.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow::array::{
+    Array, ArrayRef, AsArray, Float64Array, Int32Array, RecordBatch, StringArray, UInt32Array,
+};
+use arrow::datatypes::{DataType, Field, Float64Type, Int32Type, Schema, UInt32Type};
+use sandpile::model::snapshot::{ContactTable, ParticleTable, StateSnapshot};
+use sandpile::protocol::params::ProtocolKind;
+use sandpile::report::{
+    self, figure_plan, read_fields, read_summary, reduce, write_figures, write_report, Component,
+    FieldMethod, JobRecord, JobStateRecord,
+};
+use sandpile::store::{read_table, write_batches_atomic, write_state, StateMeta};
+
+// ------------------------------------------------------------------------------------------
+// Synthetic per-job analysis tables
+
+/// Box side L in m; boxes ix ∈ −2..=2, iy ∈ 0..=1, non-overlapping, floor top at y = 0.
+const L: f64 = 0.1;
+const IX: std::ops::RangeInclusive<i32> = -2..=2;
+const IY: std::ops::RangeInclusive<i32> = 0..=1;
+
+/// Replica offsets: mean 1, sd √7, sem √(7/3) over three replicas.
+const DELTA: [f64; 3] = [-1.0, 0.0, 4.0];
+
+fn bounds(ix: i32, iy: i32) -> [f64; 6] {
+    let (x0, y0) = ((f64::from(ix) - 0.5) * L, f64::from(iy) * L);
+    let (x1, y1) = ((f64::from(ix) + 0.5) * L, f64::from(iy + 1) * L);
+    [x0, y0, x1, y1, 0.5 * (x0 + x1), 0.5 * (y0 + y1)]
+}
+
+/// σ_yy of box (ix, iy) before the replica offset, N/m (compressive, largest at the centre).
+fn base_syy(ix: i32, iy: i32) -> f64 {
+    -(1000.0 - 100.0 * f64::from(ix.abs()) - 300.0 * f64::from(iy))
+}
+
+/// −u_yy of a bottom-row box for Cundall, before the replica offset: a dip at the centre for
+/// the point source, a maximum there for the line source.
+fn base_neg_uyy(protocol: ProtocolKind, ix: i32) -> f64 {
+    let shape = match protocol {
+        ProtocolKind::PointSource => [0.8, 1.5, 1.0, 1.5, 0.8],
+        ProtocolKind::LineSource => [0.8, 1.2, 1.6, 1.2, 0.8],
+    };
+    1e-4 * shape[(ix + 2) as usize]
+}
+
+/// Method factors relative to Cundall: Cambou +2 %, Liao +35 %, derivative −10 %.
+fn method_factor(m: &str) -> f64 {
+    match m {
+        "cambou" => 1.02,
+        "cundall" => 1.0,
+        "liao" => 1.35,
+        "derivative" => 0.9,
+        _ => unreachable!(),
+    }
+}
+
+const METHODS: [&str; 4] = ["cambou", "cundall", "liao", "derivative"];
+
+fn field(name: &str, t: DataType) -> Field {
+    Field::new(name, t, false)
+}
+
+fn f64s(v: Vec<f64>) -> ArrayRef {
+    Arc::new(Float64Array::from(v))
+}
+
+fn i32s(v: Vec<i32>) -> ArrayRef {
+    Arc::new(Int32Array::from(v))
+}
+
+fn strs(v: Vec<String>) -> ArrayRef {
+    Arc::new(StringArray::from(v))
+}
+
+/// `boxes.parquet` of replica `r` for states "pre" and "post".
+fn write_boxes(path: &Path, r: usize, skip_box: Option<(i32, i32)>) {
+    let mut fields = vec![
+        field("state", DataType::Utf8),
+        field("ix", DataType::Int32),
+        field("iy", DataType::Int32),
+    ];
+    for n in ["x0", "y0", "x1", "y1", "xc", "yc"] {
+        fields.push(field(n, DataType::Float64));
+    }
+    fields.push(field("n_particles", DataType::UInt32));
+    for n in ["solid_fraction", "sxx", "sxy", "syx", "syy"] {
+        fields.push(field(n, DataType::Float64));
+    }
+    let schema = Arc::new(Schema::new(fields));
+    let mut state = Vec::new();
+    let (mut ix, mut iy) = (Vec::new(), Vec::new());
+    let mut b: [Vec<f64>; 6] = Default::default();
+    let mut n = Vec::new();
+    let (mut sf, mut sxx, mut sxy, mut syx, mut syy) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (s, factor) in [("pre", 1.0), ("post", 0.9)] {
+        for y in IY {
+            for x in IX {
+                if skip_box == Some((x, y)) {
+                    continue;
+                }
+                state.push(s.to_owned());
+                ix.push(x);
+                iy.push(y);
+                for (k, v) in bounds(x, y).into_iter().enumerate() {
+                    b[k].push(v);
+                }
+                n.push(150);
+                sf.push(0.8);
+                syy.push(factor * base_syy(x, y) + DELTA[r]);
+                sxx.push(0.5 * base_syy(x, y) + DELTA[r]);
+                sxy.push(10.0 * f64::from(x) + DELTA[r]);
+                syx.push(10.0 * f64::from(x));
+            }
+        }
+    }
+    let mut columns = vec![strs(state), i32s(ix), i32s(iy)];
+    columns.extend(b.into_iter().map(f64s));
+    columns.push(Arc::new(UInt32Array::from(n)));
+    columns.extend([sf, sxx, sxy, syx, syy].into_iter().map(f64s));
+    let batch = RecordBatch::try_new(schema.clone(), columns).unwrap();
+    write_batches_atomic(path, &schema, &[batch], &BTreeMap::new()).unwrap();
+}
+
+/// `strain.parquet` of replica `r`, pre → post; box `flagged` carries NaN and flag "singular".
+fn write_strain(path: &Path, protocol: ProtocolKind, r: usize, flagged: Option<(i32, i32)>) {
+    let mut fields = vec![
+        field("from_state", DataType::Utf8),
+        field("to_state", DataType::Utf8),
+        field("method", DataType::Utf8),
+        field("ix", DataType::Int32),
+        field("iy", DataType::Int32),
+    ];
+    for n in ["x0", "y0", "x1", "y1", "xc", "yc"] {
+        fields.push(field(n, DataType::Float64));
+    }
+    fields.push(field("n_used", DataType::UInt32));
+    for n in ["dux_dx", "dux_dy", "duy_dx", "duy_dy", "uxx", "uyy", "uxy", "rotation"] {
+        fields.push(field(n, DataType::Float64));
+    }
+    fields.push(field("flag", DataType::Utf8));
+    let schema = Arc::new(Schema::new(fields));
+    let (mut from, mut to, mut method) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut ix, mut iy) = (Vec::new(), Vec::new());
+    let mut b: [Vec<f64>; 6] = Default::default();
+    let mut n = Vec::new();
+    let mut g: [Vec<f64>; 8] = Default::default();
+    let mut flag = Vec::new();
+    for m in METHODS {
+        for y in IY {
+            for x in IX {
+                from.push("pre".to_owned());
+                to.push("post".to_owned());
+                method.push(m.to_owned());
+                ix.push(x);
+                iy.push(y);
+                for (k, v) in bounds(x, y).into_iter().enumerate() {
+                    b[k].push(v);
+                }
+                n.push(120);
+                let bad = flagged == Some((x, y));
+                let uyy = -(method_factor(m) * base_neg_uyy(protocol, x) + 1e-6 * DELTA[r])
+                    / f64::from(y + 1);
+                let uxx = 2e-5 * f64::from(x) + 1e-6 * DELTA[r];
+                let values = [uxx, 0.0, 0.0, uyy, uxx, uyy, 0.0, 0.0];
+                for (k, v) in values.into_iter().enumerate() {
+                    g[k].push(if bad { f64::NAN } else { v });
+                }
+                flag.push(if bad { "singular" } else { "ok" }.to_owned());
+            }
+        }
+    }
+    let mut columns = vec![strs(from), strs(to), strs(method), i32s(ix), i32s(iy)];
+    columns.extend(b.into_iter().map(f64s));
+    columns.push(Arc::new(UInt32Array::from(n)));
+    columns.extend(g.into_iter().map(f64s));
+    columns.push(strs(flag));
+    let batch = RecordBatch::try_new(schema.clone(), columns).unwrap();
+    write_batches_atomic(path, &schema, &[batch], &BTreeMap::new()).unwrap();
+}
+
+// ------------------------------------------------------------------------------------------
+// Synthetic recorded states (for the pile picture and the μ_eff histograms)
+
+/// A triangular heap of square particles of side d on a row of fixed squares, with vertical
+/// contacts carrying the weight above and weak horizontal contacts.
+fn heap(rows: usize, gravity: f64, mobilisation: f64) -> StateSnapshot {
+    let d = 0.01;
+    let mut p = ParticleTable { vertex_offsets: vec![0], ..Default::default() };
+    let add = |p: &mut ParticleTable, x: f64, y: f64, fixed: bool| {
+        let id = p.id.len() as u32;
+        p.id.push(id);
+        p.fixed.push(fixed);
+        p.x.push(x);
+        p.y.push(y);
+        for col in [&mut p.theta, &mut p.vx, &mut p.vy, &mut p.omega] {
+            col.push(0.0);
+        }
+        p.area.push(d * d);
+        p.mass.push(5000.0 * d * d);
+        p.inertia.push(5000.0 * d * d * d * d / 6.0);
+        for (cx, cy) in [(-0.5, -0.5), (0.5, -0.5), (0.5, 0.5), (-0.5, 0.5)] {
+            p.vertices_x.push(x + cx * d);
+            p.vertices_y.push(y + cy * d);
+        }
+        p.vertex_offsets.push(p.vertices_x.len() as u32);
+        id
+    };
+    // Row k (0 = floor) holds rows + 1 − k squares, centred on x = 0.
+    let mut grid: Vec<Vec<u32>> = Vec::new();
+    for k in 0..=rows {
+        let count = rows + 1 - k;
+        let ids = (0..count)
+            .map(|i| {
+                let x = (i as f64 - 0.5 * (count as f64 - 1.0)) * d;
+                add(&mut p, x, (k as f64 - 0.5) * d, k == 0)
+            })
+            .collect();
+        grid.push(ids);
+    }
+    let mut c = ContactTable::default();
+    let weight = 5000.0 * d * d * gravity;
+    let contact = |c: &mut ContactTable, i: u32, j: u32, n: (f64, f64), fnorm: f64| {
+        let (a, b) = (i as usize, j as usize);
+        c.i.push(i);
+        c.j.push(j);
+        c.sx.push(0.5 * (p.x[a] + p.x[b]));
+        c.sy.push(0.5 * (p.y[a] + p.y[b]));
+        c.nx.push(n.0);
+        c.ny.push(n.1);
+        c.overlap_area.push(1e-8);
+        c.char_length.push(0.25 * d);
+        c.fn_total.push(fnorm);
+        c.fn_elastic.push(fnorm);
+        c.ft.push(0.0);
+        c.fx.push(fnorm * n.0);
+        c.fy.push(fnorm * n.1);
+        c.mu_eff.push((mobilisation * (c.i.len() as f64 * 0.618).fract()).min(0.54));
+    };
+    for k in 1..=rows {
+        for (i, &upper) in grid[k].iter().enumerate() {
+            // Each square rests on the two below it; each carries half the column above.
+            let above = (rows - k + 1) as f64;
+            for &lower in &grid[k - 1][i..i + 2] {
+                contact(&mut c, lower, upper, (0.0, 1.0), 0.5 * above * weight);
+            }
+        }
+        for w in grid[k].windows(2) {
+            contact(&mut c, w[0], w[1], (1.0, 0.0), 0.05 * weight);
+        }
+    }
+    StateSnapshot { time: 1.0, gravity, particles: p, contacts: c }
+}
+
+fn write_heap(dir: &Path, state: &str, snap: &StateSnapshot) {
+    fs::create_dir_all(dir).unwrap();
+    let params = r#"{"material":{"friction":0.54}}"#;
+    let meta = StateMeta::for_snapshot(state, snap, params, "test");
+    write_state(dir, snap, &meta).unwrap();
+}
+
+// ------------------------------------------------------------------------------------------
+// A synthetic study
+
+struct Study {
+    _tmp: tempfile::TempDir,
+    out: PathBuf,
+    jobs: Vec<JobRecord>,
+}
+
+/// Three used point-source replicas (one with a flagged box, one lacking a box), two used
+/// line-source replicas, one failed and one unfinished point-source job, and one done
+/// line-source job whose analysis tables are missing.
+fn study(with_states: bool) -> Study {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let mut jobs = Vec::new();
+    let mut job = |group: &str, protocol, replica: u32, done: bool, failure: Option<&str>| {
+        let id = format!("{group}-{replica:03}-abcd");
+        let dir = out.join("jobs").join(&id);
+        fs::create_dir_all(&dir).unwrap();
+        let angle = [27.0, 28.0, 29.0][replica as usize % 3];
+        jobs.push(JobRecord {
+            job_id: id,
+            group: group.to_owned(),
+            protocol,
+            replica,
+            dir: dir.clone(),
+            done,
+            failure: failure.map(str::to_owned),
+            states: ["pre", "post"]
+                .iter()
+                .map(|s| JobStateRecord {
+                    name: (*s).to_owned(),
+                    gravity: Some(if *s == "pre" { 9.81 } else { 0.9 * 9.81 }),
+                    particles: Some(6500 + u64::from(replica)),
+                    left_deg: Some(angle - 0.5),
+                    right_deg: Some(angle + 0.5),
+                    mean_deg: Some(angle),
+                })
+                .collect(),
+        });
+        dir
+    };
+    for r in 0..3u32 {
+        let dir = job("point", ProtocolKind::PointSource, r, true, None);
+        fs::create_dir_all(dir.join("analysis")).unwrap();
+        let skip = (r == 2).then_some((2, 1));
+        write_boxes(&dir.join("analysis/boxes.parquet"), r as usize, skip);
+        let flagged = (r == 1).then_some((-1, 0));
+        write_strain(
+            &dir.join("analysis/strain.parquet"),
+            ProtocolKind::PointSource,
+            r as usize,
+            flagged,
+        );
+        if with_states {
+            write_heap(&dir.join("pre"), "pre", &heap(8, 9.81, 0.3));
+            write_heap(&dir.join("post"), "post", &heap(8, 0.9 * 9.81, 0.45));
+        }
+    }
+    // Failed and unfinished jobs have (stale, wrong) tables that must not be read.
+    for (r, failure) in [(3u32, Some("diverged at t = 0.3 s")), (4, None)] {
+        let dir = job("point", ProtocolKind::PointSource, r, false, failure);
+        fs::create_dir_all(dir.join("analysis")).unwrap();
+        write_boxes(&dir.join("analysis/boxes.parquet"), 2, None);
+    }
+    for r in 0..2u32 {
+        let dir = job("line", ProtocolKind::LineSource, r, true, None);
+        fs::create_dir_all(dir.join("analysis")).unwrap();
+        write_boxes(&dir.join("analysis/boxes.parquet"), r as usize, None);
+        write_strain(
+            &dir.join("analysis/strain.parquet"),
+            ProtocolKind::LineSource,
+            r as usize,
+            None,
+        );
+        if with_states {
+            write_heap(&dir.join("pre"), "pre", &heap(6, 9.81, 0.3));
+            write_heap(&dir.join("post"), "post", &heap(6, 0.9 * 9.81, 0.4));
+        }
+    }
+    job("line", ProtocolKind::LineSource, 2, true, None);
+    Study { _tmp: tmp, out, jobs }
+}
+
+fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol * b.abs().max(1e-300)
+}
+
+// ------------------------------------------------------------------------------------------
+// Tests
+
+#[test]
+fn report_reduce_gives_known_means_and_standard_errors() {
+    let s = study(false);
+    let summary = reduce(&s.out, &s.jobs).unwrap();
+    let rows = read_fields(&s.out.join("reduced/fields.parquet")).unwrap();
+    let find = |group: &str, m: FieldMethod, state: &str, c: Component, ix: i32, iy: i32| {
+        rows.iter()
+            .find(|r| {
+                r.group == group
+                    && r.method == m
+                    && r.from_state == state
+                    && r.component == c
+                    && r.ix == ix
+                    && r.iy == iy
+            })
+            .unwrap_or_else(|| panic!("no row {group} {m:?} {state} {c:?} {ix} {iy}"))
+    };
+    let sem3 = (7.0f64 / 3.0).sqrt();
+
+    // Stress over three replicas: base + mean(DELTA) = base + 1, sem √(7/3).
+    let r = find("point", FieldMethod::Stress, "pre", Component::Syy, 1, 0);
+    assert_eq!(r.n, 3);
+    assert!(close(r.mean, base_syy(1, 0) + 1.0, 1e-14), "{r:?}");
+    assert!(close(r.sem, sem3, 1e-12), "{r:?}");
+    assert_eq!(r.to_state, None);
+    for (got, want) in [(r.x, 0.1), (r.y, 0.05), (r.x0, 0.05), (r.x1, 0.15)] {
+        assert!(close(got, want, 1e-12), "{r:?}");
+    }
+    let r = find("point", FieldMethod::Stress, "post", Component::Syy, 0, 1);
+    assert!(close(r.mean, 0.9 * base_syy(0, 1) + 1.0, 1e-14), "{r:?}");
+    // The box replica 2 lacks: two replicas, offsets −1 and 0.
+    let r = find("point", FieldMethod::Stress, "pre", Component::Sxx, 2, 1);
+    assert_eq!(r.n, 2);
+    assert!(close(r.mean, 0.5 * base_syy(2, 1) - 0.5, 1e-14), "{r:?}");
+    assert!(close(r.sem, 0.5, 1e-12), "{r:?}"); // sd = √0.5, sem = √0.5/√2
+                                                // Two line-source replicas: offsets −1, 0.
+    let r = find("line", FieldMethod::Stress, "pre", Component::Syy, 0, 0);
+    assert_eq!(r.n, 2);
+    assert!(close(r.mean, base_syy(0, 0) - 0.5, 1e-14), "{r:?}");
+
+    // Strain: −u_yy = factor·base + 1e-6·DELTA, divided by (iy + 1).
+    let r = find("point", FieldMethod::Liao, "pre", Component::Uyy, 1, 0);
+    assert_eq!((r.n, r.to_state.as_deref()), (3, Some("post")));
+    let want = -(1.35 * base_neg_uyy(ProtocolKind::PointSource, 1) + 1e-6);
+    assert!(close(r.mean, want, 1e-12), "{r:?} vs {want}");
+    assert!(close(r.sem, 1e-6 * sem3, 1e-9), "{r:?}");
+    // The box flagged in replica 1 (NaN): averaged over replicas 0 and 2 only.
+    let r = find("point", FieldMethod::Cundall, "pre", Component::Uyy, -1, 0);
+    assert_eq!(r.n, 2);
+    let want = -(base_neg_uyy(ProtocolKind::PointSource, -1) + 1e-6 * 1.5);
+    assert!(close(r.mean, want, 1e-12), "{r:?} vs {want}");
+
+    // Profiles: exactly the issue's columns, bottom row and the six components only.
+    let t = read_table(&s.out.join("reduced/profiles.parquet")).unwrap();
+    let schema = t.batch.schema();
+    let names: Vec<&str> = schema.fields().iter().map(|f| f.name().as_str()).collect();
+    assert_eq!(
+        names,
+        ["group", "from_state", "to_state", "method", "component", "ix", "x", "mean", "sem", "n"]
+    );
+    let types: Vec<&DataType> = schema.fields().iter().map(|f| f.data_type()).collect();
+    assert_eq!(
+        types,
+        [
+            &DataType::Utf8,
+            &DataType::Utf8,
+            &DataType::Utf8,
+            &DataType::Utf8,
+            &DataType::Utf8,
+            &DataType::Int32,
+            &DataType::Float64,
+            &DataType::Float64,
+            &DataType::Float64,
+            &DataType::UInt32
+        ]
+    );
+    let b = &t.batch;
+    let comps: Vec<&str> = b.column(4).as_string::<i32>().iter().map(|s| s.unwrap()).collect();
+    let mut distinct = comps.clone();
+    distinct.sort();
+    distinct.dedup();
+    assert_eq!(distinct, ["sxx", "sxy", "syy", "uxx", "uxy", "uyy"]);
+    let methods = b.column(3).as_string::<i32>();
+    let to = b.column(2).as_string::<i32>();
+    for k in 0..b.num_rows() {
+        assert_eq!(methods.value(k) == "stress", to.is_null(k), "row {k}");
+    }
+    // Two groups × (stress: 2 states × 3 components + strain: 4 methods × 3) × 5 boxes.
+    assert_eq!(b.num_rows(), 2 * (2 * 3 + 4 * 3) * 5);
+    let x = b.column(6).as_primitive::<Float64Type>();
+    let ix = b.column(5).as_primitive::<Int32Type>();
+    let n = b.column(9).as_primitive::<UInt32Type>();
+    let mean = b.column(7).as_primitive::<Float64Type>();
+    for k in 0..b.num_rows() {
+        assert!(close(x.value(k), f64::from(ix.value(k)) * L, 1e-12));
+        assert!(n.value(k) >= 1 && mean.value(k).is_finite());
+    }
+
+    // Summary: angles, counts, dips, agreement.
+    let point = summary.group("point").unwrap();
+    let pre = &point.states[0];
+    assert_eq!(pre.state, "pre");
+    assert_eq!(pre.angle_mean_deg.n, 3);
+    assert!(close(pre.angle_mean_deg.mean.unwrap(), 28.0, 1e-14));
+    assert!(close(pre.angle_mean_deg.sd.unwrap(), 1.0, 1e-14));
+    assert!(close(pre.angle_left_deg.mean.unwrap(), 27.5, 1e-14));
+    assert!(close(pre.particles.mean.unwrap(), 6501.0, 1e-14));
+    let strain = &point.strains[0];
+    assert_eq!((strain.from_state.as_str(), strain.to_state.as_str()), ("pre", "post"));
+    let agree = |m| strain.vs_cundall.iter().find(|a| a.method == m).unwrap();
+    // The replica offsets make the relative differences slightly differ from the factors.
+    assert!(close(agree(FieldMethod::Cambou).rel_rms.unwrap(), 0.02, 0.02));
+    assert!(close(agree(FieldMethod::Liao).rel_rms.unwrap(), 0.35, 0.02));
+    assert!(close(agree(FieldMethod::Derivative).rel_rms.unwrap(), 0.10, 0.02));
+    assert_eq!(agree(FieldMethod::Cambou).boxes, 5);
+    let cundall = strain.dip_neg_uyy.iter().find(|d| d.method == FieldMethod::Cundall).unwrap();
+    let centre = 1.0e-4 + 1e-6;
+    assert!(close(cundall.dip.centre.unwrap(), centre, 1e-12));
+    // Box −1 lost replica 1 (offset 0): the mean of offsets −1 and 4 makes it the maximum.
+    assert!(close(cundall.dip.x_max.unwrap(), -0.1, 1e-12), "{cundall:?}");
+    let max = 1.5e-4 + 1.5e-6;
+    assert!(close(cundall.dip.max.unwrap(), max, 1e-12), "{cundall:?}");
+    assert!(close(cundall.dip.ratio.unwrap(), centre / max, 1e-12));
+    assert_eq!(cundall.dip.dip, Some(true));
+    let line = summary.group("line").unwrap();
+    let d = &line.strains[0].dip_neg_uyy[1];
+    assert_eq!(d.method, FieldMethod::Cundall);
+    assert_eq!((d.dip.ratio, d.dip.ratio_sem, d.dip.dip), (Some(1.0), Some(0.0), Some(false)));
+    // −σ_yy peaks at the centre in both groups: no dip.
+    assert_eq!(pre.dip_neg_syy.ratio, Some(1.0));
+    assert!(close(pre.peaks.neg_syy.unwrap(), 1000.0 - 1.0, 1e-14));
+
+    // The summary on disk is the one returned.
+    assert_eq!(read_summary(&s.out).unwrap(), summary);
+}
+
+#[test]
+fn report_missing_and_failed_jobs_are_reported_not_averaged() {
+    let s = study(false);
+    let summary = reduce(&s.out, &s.jobs).unwrap();
+    let point = summary.group("point").unwrap();
+    assert_eq!(point.jobs.listed, 5);
+    assert_eq!(point.jobs.used, 3);
+    assert_eq!(point.jobs.missing, 2);
+    assert_eq!(point.jobs.failed, 1);
+    assert_eq!(point.jobs.unfinished, 1);
+    assert_eq!(point.failed_jobs[0].job_id, "point-003-abcd");
+    assert_eq!(point.failed_jobs[0].reason, "diverged at t = 0.3 s");
+    assert_eq!(point.unfinished_jobs, ["point-004-abcd"]);
+    let line = summary.group("line").unwrap();
+    assert_eq!((line.jobs.used, line.jobs.unreadable, line.jobs.missing), (2, 1, 1));
+    assert_eq!(line.unreadable_jobs[0].job_id, "line-002-abcd");
+    assert!(line.unreadable_jobs[0].reason.contains("boxes.parquet"), "{:?}", line.unreadable_jobs);
+    assert_eq!(summary.jobs.listed, 8);
+    assert_eq!(summary.jobs.used, 5);
+    assert_eq!(summary.jobs.missing, 3);
+
+    // The means are those of the used replicas alone: no zero of a missing job pulls them down,
+    // and the failed job's stale table is not read.
+    let rows = read_fields(&s.out.join("reduced/fields.parquet")).unwrap();
+    let r = rows
+        .iter()
+        .find(|r| {
+            r.group == "point"
+                && r.method == FieldMethod::Stress
+                && r.from_state == "pre"
+                && r.component == Component::Syy
+                && (r.ix, r.iy) == (0, 0)
+        })
+        .unwrap();
+    assert_eq!(r.n, 3);
+    assert!(close(r.mean, base_syy(0, 0) + 1.0, 1e-14));
+
+    // The same summary when only the used jobs are listed, but with nothing missing.
+    let used: Vec<JobRecord> = s.jobs.iter().filter(|j| j.done).cloned().collect();
+    let only = reduce(&s.out, &used).unwrap();
+    assert_eq!(only.group("point").unwrap().jobs.missing, 0);
+    let again = read_fields(&s.out.join("reduced/fields.parquet")).unwrap();
+    assert_eq!(again.len(), rows.len());
+    for (a, b) in again.iter().zip(&rows) {
+        assert_eq!(a.mean.to_bits(), b.mean.to_bits());
+    }
+
+    // The report says how many are missing and why.
+    let path = write_report(&s.out, &summary).unwrap();
+    let md = fs::read_to_string(path).unwrap();
+    assert!(md.contains("3 missing (1 failed, 1 unfinished, 1 with unreadable"), "{md}");
+    assert!(md.contains("diverged at t = 0.3 s"));
+    assert!(md.contains("`point-004-abcd`"));
+}
+
+#[test]
+fn report_reduce_is_deterministic_and_independent_of_job_order() {
+    let s = study(false);
+    let files = ["reduced/fields.parquet", "reduced/profiles.parquet", "reduced/summary.json"];
+    reduce(&s.out, &s.jobs).unwrap();
+    let first: Vec<Vec<u8>> = files.iter().map(|f| fs::read(s.out.join(f)).unwrap()).collect();
+    let mut reversed = s.jobs.clone();
+    reversed.reverse();
+    reduce(&s.out, &reversed).unwrap();
+    for (f, bytes) in files.iter().zip(&first) {
+        assert_eq!(&fs::read(s.out.join(f)).unwrap(), bytes, "{f} differs");
+    }
+    // No temporaries left behind.
+    for entry in fs::read_dir(s.out.join("reduced")).unwrap() {
+        let name = entry.unwrap().file_name().into_string().unwrap();
+        assert!(!name.starts_with('.'), "stray temporary {name}");
+    }
+}
+
+#[test]
+fn report_rejects_a_group_with_two_protocols() {
+    let s = study(false);
+    let mut jobs = s.jobs.clone();
+    jobs[1].protocol = ProtocolKind::LineSource;
+    let err = reduce(&s.out, &jobs).unwrap_err().to_string();
+    assert!(err.contains("group point"), "{err}");
+}
+
+/// Width and height from a PNG's IHDR chunk.
+fn png_size(bytes: &[u8]) -> (u32, u32) {
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n", "not a PNG");
+    assert_eq!(&bytes[12..16], b"IHDR");
+    let be = |k: usize| u32::from_be_bytes(bytes[k..k + 4].try_into().unwrap());
+    (be(16), be(20))
+}
+
+#[test]
+fn report_figures_and_report_are_written() {
+    let s = study(true);
+    let keep = std::env::var_os("SANDPILE_KEEP_FIGURES").map(PathBuf::from);
+    let out = report::run(&s.out, &s.jobs).unwrap();
+    let plan = figure_plan(&out.summary);
+    assert_eq!(out.figures, plan);
+    // Per group: 1 strain profile, 2 stress maps, 1 pile, 1 μ_eff.
+    assert_eq!(plan.len(), 10, "{plan:#?}");
+    let md = fs::read_to_string(&out.report).unwrap();
+    for f in &plan {
+        let bytes = fs::read(s.out.join(&f.file)).unwrap();
+        assert!(bytes.len() > 5_000, "{} has only {} bytes", f.file, bytes.len());
+        assert_eq!(png_size(&bytes), (f.width, f.height), "{}", f.file);
+        assert!(md.contains(&format!("]({})", f.file)), "report lacks {}", f.file);
+    }
+    for name in [
+        "figures/strain_uyy_point_pre-post.png",
+        "figures/stress_point_pre.png",
+        "figures/stress_line_post.png",
+        "figures/pile_point.png",
+        "figures/mu_eff_line.png",
+    ] {
+        assert!(plan.iter().any(|f| f.file == name), "{name} not planned");
+    }
+    // The comparison table, plainly.
+    assert!(md.contains("| angle of repose (point source), state pre | point | about 28° |"));
+    assert!(md.contains("**agrees** (within ±2°)"));
+    assert!(md.contains("Cambou vs Cundall"));
+    assert!(md.contains("Liao vs Cundall"));
+    assert!(!md.contains("NaN"), "{md}");
+    // A line-source pile without a dip, a point-source pile with one: both agree.
+    let dips: Vec<&str> = md.lines().filter(|l| l.contains("| dip of −u_yy")).collect();
+    assert_eq!(dips.len(), 2);
+    assert!(dips.iter().all(|l| l.contains("**agrees**")), "{dips:?}");
+
+    if let Some(dir) = keep {
+        // For looking at the figures: SANDPILE_KEEP_FIGURES=/some/dir cargo test … report::
+        fs::create_dir_all(&dir).unwrap();
+        for f in &plan {
+            fs::copy(s.out.join(&f.file), dir.join(f.file.trim_start_matches("figures/"))).unwrap();
+        }
+        fs::copy(&out.report, dir.join("report.md")).unwrap();
+    }
+    // Figures are identical on rerun.
+    let before: Vec<Vec<u8>> =
+        plan.iter().map(|f| fs::read(s.out.join(&f.file)).unwrap()).collect();
+    write_figures(&s.out, &s.jobs, &out.summary).unwrap();
+    for (f, bytes) in plan.iter().zip(&before) {
+        assert_eq!(&fs::read(s.out.join(&f.file)).unwrap(), bytes, "{} differs", f.file);
+    }
+}
+
+#[test]
+fn report_names_figures_not_yet_drawn() {
+    let s = study(false);
+    let summary = reduce(&s.out, &s.jobs).unwrap();
+    let md = fs::read_to_string(write_report(&s.out, &summary).unwrap()).unwrap();
+    for f in figure_plan(&summary) {
+        assert!(md.contains(&format!("Figure `{}` is not drawn yet", f.file)), "{}", f.file);
+    }
+}
+
+#[test]
+fn report_fields_parquet_columns() {
+    let s = study(false);
+    reduce(&s.out, &s.jobs).unwrap();
+    let t = read_table(&s.out.join("reduced/fields.parquet")).unwrap();
+    let schema = t.batch.schema();
+    let names: Vec<&str> = schema.fields().iter().map(|f| f.name().as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "group",
+            "from_state",
+            "to_state",
+            "method",
+            "component",
+            "ix",
+            "iy",
+            "x",
+            "y",
+            "x0",
+            "y0",
+            "x1",
+            "y1",
+            "mean",
+            "sem",
+            "n"
+        ]
+    );
+    assert!(schema.field_with_name("to_state").unwrap().is_nullable());
+    assert!(!schema.field_with_name("mean").unwrap().is_nullable());
+    assert_eq!(t.metadata.get("sandpile.table").map(String::as_str), Some("fields"));
+    let used: Vec<String> = serde_json::from_str(&t.metadata["sandpile.jobs_used"]).unwrap();
+    assert_eq!(used.len(), 5);
+    // Rows sorted: group, method (stress first), states, component, iy, ix.
+    let rows = read_fields(&s.out.join("reduced/fields.parquet")).unwrap();
+    assert_eq!(rows[0].group, "line");
+    assert_eq!(rows[0].method, FieldMethod::Stress);
+    assert_eq!((rows[0].ix, rows[0].iy), (-2, 0));
+    let key = |r: &report::FieldRow| {
+        (
+            r.group.clone(),
+            r.method,
+            r.from_state.clone(),
+            r.to_state.clone(),
+            r.component,
+            r.iy,
+            r.ix,
+        )
+    };
+    assert!(rows.windows(2).all(|w| key(&w[0]) < key(&w[1])));
+    // A flagged-only box would be absent; every stored n is ≥ 1.
+    assert!(rows.iter().all(|r| r.n >= 1));
+}
