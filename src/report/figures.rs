@@ -42,7 +42,7 @@ pub const MIN_SOLID_FRACTION: f64 = 0.2;
 /// Bins of the μ_eff histograms.
 pub const MU_EFF_BINS: usize = 40;
 /// Pile picture: the widest force-chain line, in mean particle diameters.
-pub const MAX_CHAIN_WIDTH: f64 = 0.45;
+pub const MAX_CHAIN_WIDTH: f64 = 0.35;
 /// Pile picture: contacts whose line would be thinner than this (pixels) are not drawn.
 pub const MIN_CHAIN_PIXELS: f64 = 0.6;
 /// Pile picture: pressures above this quantile are drawn in the top colour.
@@ -293,19 +293,14 @@ fn times_ten(e: i32) -> String {
     format!(" ×10{}{digits}", if e < 0 { "⁻" } else { "" })
 }
 
-/// Tick label with about three significant digits.
+/// Tick label: the value with at most six decimals, trailing zeros dropped, a true minus sign.
 fn tick(v: f64) -> String {
-    let a = v.abs();
-    if a == 0.0 {
-        "0".to_owned()
-    } else if a >= 100.0 {
-        format!("{v:.0}")
-    } else if a >= 10.0 {
-        format!("{v:.1}")
-    } else if a >= 0.1 {
-        format!("{v:.2}")
-    } else {
-        format!("{v:.3}")
+    let text = if v.abs() >= 1e5 { format!("{v:.0}") } else { format!("{v:.6}") };
+    let text =
+        if text.contains('.') { text.trim_end_matches('0').trim_end_matches('.') } else { &text };
+    match text {
+        "-0" => "0".to_owned(),
+        t => t.replace('-', "−"),
     }
 }
 
@@ -410,7 +405,8 @@ fn strain_profile(
             .axis_desc_style(font(24))
             .x_label_formatter(&|v| tick(*v))
             .y_label_formatter(&|v| tick(*v))
-            .light_line_style(RGBColor(235, 235, 235))
+            .light_line_style(RGBColor(238, 238, 238))
+            .max_light_lines(2)
             .draw()?;
         chart.draw_series(std::iter::once(PathElement::new(
             vec![(xlo, 0.0), (xhi, 0.0)],
@@ -437,7 +433,7 @@ fn strain_profile(
                 )))?;
                 if first {
                     line.label(m.label()).legend(move |(x, y)| {
-                        PathElement::new(vec![(x, y), (x + 30, y)], colour.stroke_width(3))
+                        PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
                     });
                     first = false;
                 }
@@ -563,7 +559,7 @@ fn stress_maps(fig: &Figure, g: &GroupSummary, rows: &[FieldRow], state: &str) -
         g.jobs.used
     );
     render(fig, |root| {
-        let body = root.titled(&title, font(30))?;
+        let body = root.margin(14, 0, 0, 0).titled(&title, font(30))?;
         for (area, (name, map, boxes)) in body.split_evenly((3, 1)).iter().zip(&panels) {
             let (map_area, bar_area) = area.split_horizontally(area.dim_in_pixel().0 - 190);
             let scale = ColourScale::fit(*map, boxes.iter().map(|r| -r.mean));
@@ -681,12 +677,18 @@ fn pile(fig: &Figure, g: &GroupSummary, state_dir: &Path) -> Result<Vec<u8>> {
             .y_label_formatter(&|v| tick(*v))
             .draw()?;
         let grey = RGBColor(150, 150, 150);
-        let polys = floor.iter().chain(&movable).map(|&k| {
-            let colour = if p.fixed[k] { grey } else { scale.colour(pressure[k]) };
-            let verts: Vec<(f64, f64)> = p.vertices(k).map(|v| (v.x, v.y)).collect();
-            Polygon::new(verts, colour.filled())
-        });
-        chart.draw_series(polys)?;
+        let outline = |k: usize| p.vertices(k).map(|v| (v.x, v.y)).collect::<Vec<_>>();
+        let colour = |k: usize| if p.fixed[k] { grey } else { scale.colour(pressure[k]) };
+        let shown = || floor.iter().chain(&movable).copied();
+        chart.draw_series(shown().map(|k| Polygon::new(outline(k), colour(k).filled())))?;
+        // Edges in a darker shade of the fill, so that neighbours of equal pressure stay apart.
+        chart.draw_series(shown().map(|k| {
+            let RGBColor(r, g, b) = colour(k);
+            let dark = RGBColor(r / 2, g / 2, b / 2);
+            let mut ring = outline(k);
+            ring.extend(ring.first().copied());
+            PathElement::new(ring, dark.stroke_width(1))
+        }))?;
         // Force chains: a quadrilateral from centre to centre whose width is ∝ F_n.
         let pixels_per_m = f64::from(px.0.max(1)) / (x1 - x0);
         if fn_max > 0.0 {
@@ -781,7 +783,8 @@ fn mu_eff(fig: &Figure, g: &GroupSummary, job_dirs: &[std::path::PathBuf]) -> Re
         })
         .collect();
     let ymax = densities.iter().flatten().copied().fold(0.0f64, f64::max);
-    let ymax = if ymax > 0.0 { ymax * 1.08 } else { 1.0 };
+    // Headroom for the legend in the upper right corner.
+    let ymax = if ymax > 0.0 { ymax * 1.35 } else { 1.0 };
     let title = format!(
         "Contact mobilisation μ_eff, group {} ({}), {} piles",
         g.group,
@@ -803,7 +806,8 @@ fn mu_eff(fig: &Figure, g: &GroupSummary, job_dirs: &[std::path::PathBuf]) -> Re
             .axis_desc_style(font(24))
             .x_label_formatter(&|v| tick(*v))
             .y_label_formatter(&|v| tick(*v))
-            .light_line_style(RGBColor(235, 235, 235))
+            .light_line_style(RGBColor(238, 238, 238))
+            .max_light_lines(2)
             .draw()?;
         for (k, ((state, gravity, values), density)) in pooled.iter().zip(&densities).enumerate() {
             let colour = STATE_COLOURS[k % STATE_COLOURS.len()];
@@ -824,7 +828,7 @@ fn mu_eff(fig: &Figure, g: &GroupSummary, job_dirs: &[std::path::PathBuf]) -> Re
                 .draw_series(std::iter::once(PathElement::new(step, colour.stroke_width(3))))?
                 .label(label)
                 .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 30, y)], colour.stroke_width(3))
+                    PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
                 });
         }
         if let Some(mu) = mu {
@@ -835,7 +839,7 @@ fn mu_eff(fig: &Figure, g: &GroupSummary, job_dirs: &[std::path::PathBuf]) -> Re
                 )))?
                 .label(format!("friction coefficient μ = {mu}"))
                 .legend(|(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 30, y)], BLACK.mix(0.6).stroke_width(2))
+                    PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.6).stroke_width(2))
                 });
         }
         chart
@@ -860,7 +864,10 @@ mod tests {
         assert_eq!(times_ten(0), "");
         assert_eq!(exponent_for(3.2e-4), -4);
         assert_eq!(exponent_for(250.0), 0);
-        assert_eq!(tick(0.125), "0.13");
+        assert_eq!(tick(0.125), "0.125");
+        assert_eq!(tick(-0.05000000000000001), "−0.05");
+        assert_eq!(tick(-1e-17), "0");
+        assert_eq!(tick(200.0), "200");
         assert_eq!(friction_of(r#"{"spec":{"material":{"friction":0.54}}}"#), Some(0.54));
         let pts = [(0, 0.0, 0.0, 0.0), (1, 0.0, 0.0, 0.0), (3, 0.0, 0.0, 0.0)];
         assert_eq!(runs(&pts).iter().map(|r| r.len()).collect::<Vec<_>>(), [2, 1]);

@@ -365,8 +365,11 @@ fn group_section(
     let _ = writeln!(md, "## Group `{}` ({})\n", g.group, protocol_name(g.protocol));
     let _ = writeln!(
         md,
-        "{} of {} jobs used (eligible boxes rest on at least {} replicas).",
-        g.jobs.used, g.jobs.listed, g.min_replicas
+        "{} of {} jobs used (eligible boxes rest on at least {} replica{}).",
+        g.jobs.used,
+        g.jobs.listed,
+        g.min_replicas,
+        if g.min_replicas == 1 { "" } else { "s" }
     );
     for p in &g.failed_jobs {
         let _ = writeln!(md, "- failed: `{}`: {}", p.job_id, p.reason);
@@ -434,7 +437,8 @@ fn group_section(
 
     for f in plan.iter().filter(|f| figure_group(f) == g.group) {
         if output_dir.join(&f.file).is_file() {
-            let _ = writeln!(md, "![{}]({})\n", f.caption, f.file);
+            let name = f.file.rsplit('/').next().unwrap_or(&f.file);
+            let _ = writeln!(md, "![{name}]({})\n", f.file);
             let _ = writeln!(md, "*{}* (`{}`)\n", f.caption, f.file);
         } else {
             let _ = writeln!(md, "Figure `{}` is not drawn yet (run `study reduce`).\n", f.file);
@@ -483,4 +487,84 @@ fn notes(md: &mut String) {
         100.0 * LIAO_REL_RMS_RANGE.1,
         100.0 * SCALING_TOLERANCE
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::summary::{JobCounts, StressPeaks};
+
+    fn state(name: &str, g: f64, sxx: f64, syy: f64, sxy: f64) -> StateSummary {
+        StateSummary {
+            state: name.into(),
+            gravity: Stat { mean: Some(g), sd: None, n: 1 },
+            particles: Stat::default(),
+            angle_left_deg: Stat::default(),
+            angle_right_deg: Stat::default(),
+            angle_mean_deg: Stat::default(),
+            dip_neg_syy: Dip::default(),
+            peaks: StressPeaks { neg_sxx: Some(sxx), neg_syy: Some(syy), abs_sxy: Some(sxy) },
+        }
+    }
+
+    fn group(name: &str, states: Vec<StateSummary>) -> GroupSummary {
+        GroupSummary {
+            group: name.into(),
+            protocol: ProtocolKind::PointSource,
+            jobs: JobCounts { listed: 1, used: 1, ..JobCounts::default() },
+            used_jobs: vec![format!("{name}-0")],
+            failed_jobs: vec![],
+            unfinished_jobs: vec![],
+            unreadable_jobs: vec![],
+            min_replicas: 1,
+            states,
+            strains: vec![],
+        }
+    }
+
+    fn verdicts(summary: &ReduceSummary, what: &str) -> Vec<String> {
+        comparisons(summary)
+            .into_iter()
+            .filter(|c| c.item.contains(what))
+            .map(|c| c.verdict.cell())
+            .collect()
+    }
+
+    #[test]
+    fn gravity_scaling_verdicts() {
+        // Built at three gravities, every peak ∝ g: agrees.
+        let built = |name, g: f64| group(name, vec![state("pre", g, 50.0 * g, 100.0 * g, 9.0 * g)]);
+        let summary = ReduceSummary {
+            format: 1,
+            jobs: JobCounts::default(),
+            groups: vec![
+                built("g5", 5.0),
+                built("g20", 20.0),
+                group(
+                    "changed",
+                    vec![
+                        state("pre", 10.0, 500.0, 1000.0, 90.0),
+                        // σ_yy ∝ g, σ_xx barely moves: the paper's observation.
+                        state("to_g5", 5.0, 400.0, 500.0, 60.0),
+                        state("to_g20", 20.0, 700.0, 2000.0, 120.0),
+                        // A 10 % change is not judged.
+                        state("post", 9.0, 490.0, 900.0, 85.0),
+                    ],
+                ),
+            ],
+        };
+        let built = verdicts(&summary, "piles built at g");
+        assert_eq!(built.len(), 1);
+        // The "changed" group's pre state (g = 10, same peak/g) is among the built ones.
+        assert!(built[0].starts_with("**agrees**"), "{built:?}");
+        let changed = verdicts(&summary, "after changing g");
+        assert_eq!(changed.len(), 2, "{changed:?}");
+        assert!(changed.iter().all(|v| v.starts_with("**agrees**")), "{changed:?}");
+
+        // σ_xx scaling as well contradicts the paper.
+        let mut s = summary.clone();
+        s.groups[2].states[1] = state("to_g5", 5.0, 250.0, 500.0, 45.0);
+        let changed = verdicts(&s, "to 5.00");
+        assert!(changed[0].starts_with("**disagrees**"), "{changed:?}");
+    }
 }
