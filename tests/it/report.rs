@@ -14,6 +14,7 @@ use arrow::array::{
     Array, ArrayRef, AsArray, Float64Array, Int32Array, RecordBatch, StringArray, UInt32Array,
 };
 use arrow::datatypes::{DataType, Field, Float64Type, Int32Type, Schema, UInt32Type};
+use sandpile::analysis::{BoxTable, StrainFlag, StrainMethod, StrainTable};
 use sandpile::model::snapshot::{ContactTable, ParticleTable, StateSnapshot};
 use sandpile::protocol::params::ProtocolKind;
 use sandpile::report::{
@@ -65,76 +66,53 @@ fn method_factor(m: &str) -> f64 {
     }
 }
 
-const METHODS: [&str; 4] = ["cambou", "cundall", "liao", "derivative"];
-
 fn field(name: &str, t: DataType) -> Field {
     Field::new(name, t, false)
 }
 
-fn f64s(v: Vec<f64>) -> ArrayRef {
-    Arc::new(Float64Array::from(v))
+fn f64s(v: &[f64]) -> ArrayRef {
+    Arc::new(Float64Array::from(v.to_vec()))
 }
 
-fn i32s(v: Vec<i32>) -> ArrayRef {
-    Arc::new(Int32Array::from(v))
+fn i32s(v: &[i32]) -> ArrayRef {
+    Arc::new(Int32Array::from(v.to_vec()))
 }
 
-fn strs(v: Vec<String>) -> ArrayRef {
-    Arc::new(StringArray::from(v))
+fn strs<S: AsRef<str>>(v: impl IntoIterator<Item = S>) -> ArrayRef {
+    Arc::new(StringArray::from_iter_values(v))
 }
 
-/// `boxes.parquet` of replica `r` for states "pre" and "post".
-fn write_boxes(path: &Path, r: usize, skip_box: Option<(i32, i32)>) {
+const BOUNDS: [&str; 6] = ["x0", "y0", "x1", "y1", "xc", "yc"];
+
+/// Writes `boxes.parquet` with the columns of issue 5: `state`, `ix`, `iy`, bounds, centre,
+/// `n_particles`, `solid_fraction`, `sxx`, `sxy`, `syx`, `syy`.
+fn write_box_table(path: &Path, t: &BoxTable) {
     let mut fields = vec![
         field("state", DataType::Utf8),
         field("ix", DataType::Int32),
         field("iy", DataType::Int32),
     ];
-    for n in ["x0", "y0", "x1", "y1", "xc", "yc"] {
-        fields.push(field(n, DataType::Float64));
-    }
+    fields.extend(BOUNDS.iter().map(|n| field(n, DataType::Float64)));
     fields.push(field("n_particles", DataType::UInt32));
     for n in ["solid_fraction", "sxx", "sxy", "syx", "syy"] {
         fields.push(field(n, DataType::Float64));
     }
     let schema = Arc::new(Schema::new(fields));
-    let mut state = Vec::new();
-    let (mut ix, mut iy) = (Vec::new(), Vec::new());
-    let mut b: [Vec<f64>; 6] = Default::default();
-    let mut n = Vec::new();
-    let (mut sf, mut sxx, mut sxy, mut syx, mut syy) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for (s, factor) in [("pre", 1.0), ("post", 0.9)] {
-        for y in IY {
-            for x in IX {
-                if skip_box == Some((x, y)) {
-                    continue;
-                }
-                state.push(s.to_owned());
-                ix.push(x);
-                iy.push(y);
-                for (k, v) in bounds(x, y).into_iter().enumerate() {
-                    b[k].push(v);
-                }
-                n.push(150);
-                sf.push(0.8);
-                syy.push(factor * base_syy(x, y) + DELTA[r]);
-                sxx.push(0.5 * base_syy(x, y) + DELTA[r]);
-                sxy.push(10.0 * f64::from(x) + DELTA[r]);
-                syx.push(10.0 * f64::from(x));
-            }
-        }
+    let mut columns = vec![strs(&t.state), i32s(&t.ix), i32s(&t.iy)];
+    for v in [&t.x0, &t.y0, &t.x1, &t.y1, &t.xc, &t.yc] {
+        columns.push(f64s(v));
     }
-    let mut columns = vec![strs(state), i32s(ix), i32s(iy)];
-    columns.extend(b.into_iter().map(f64s));
-    columns.push(Arc::new(UInt32Array::from(n)));
-    columns.extend([sf, sxx, sxy, syx, syy].into_iter().map(f64s));
+    columns.push(Arc::new(UInt32Array::from(t.n_particles.clone())));
+    for v in [&t.solid_fraction, &t.sxx, &t.sxy, &t.syx, &t.syy] {
+        columns.push(f64s(v));
+    }
     let batch = RecordBatch::try_new(schema.clone(), columns).unwrap();
     write_batches_atomic(path, &schema, &[batch], &BTreeMap::new()).unwrap();
 }
 
-/// `strain.parquet` of replica `r`, pre → post; box `flagged` carries NaN and flag "singular".
-fn write_strain(path: &Path, protocol: ProtocolKind, r: usize, flagged: Option<(i32, i32)>) {
+/// Writes `strain.parquet` with the columns of issue 5: `from_state`, `to_state`, `method`,
+/// `ix`, `iy`, bounds, centre, `n_used`, the gradient, the strain, `rotation`, `flag`.
+fn write_strain_table(path: &Path, t: &StrainTable) {
     let mut fields = vec![
         field("from_state", DataType::Utf8),
         field("to_state", DataType::Utf8),
@@ -142,52 +120,101 @@ fn write_strain(path: &Path, protocol: ProtocolKind, r: usize, flagged: Option<(
         field("ix", DataType::Int32),
         field("iy", DataType::Int32),
     ];
-    for n in ["x0", "y0", "x1", "y1", "xc", "yc"] {
-        fields.push(field(n, DataType::Float64));
-    }
+    fields.extend(BOUNDS.iter().map(|n| field(n, DataType::Float64)));
     fields.push(field("n_used", DataType::UInt32));
     for n in ["dux_dx", "dux_dy", "duy_dx", "duy_dy", "uxx", "uyy", "uxy", "rotation"] {
         fields.push(field(n, DataType::Float64));
     }
     fields.push(field("flag", DataType::Utf8));
     let schema = Arc::new(Schema::new(fields));
-    let (mut from, mut to, mut method) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut ix, mut iy) = (Vec::new(), Vec::new());
-    let mut b: [Vec<f64>; 6] = Default::default();
-    let mut n = Vec::new();
-    let mut g: [Vec<f64>; 8] = Default::default();
-    let mut flag = Vec::new();
-    for m in METHODS {
+    let mut columns = vec![
+        strs(&t.from_state),
+        strs(&t.to_state),
+        strs(t.method.iter().map(|m| m.as_str())),
+        i32s(&t.ix),
+        i32s(&t.iy),
+    ];
+    for v in [&t.x0, &t.y0, &t.x1, &t.y1, &t.xc, &t.yc] {
+        columns.push(f64s(v));
+    }
+    columns.push(Arc::new(UInt32Array::from(t.n_used.clone())));
+    for v in [&t.dux_dx, &t.dux_dy, &t.duy_dx, &t.duy_dy, &t.uxx, &t.uyy, &t.uxy, &t.rotation] {
+        columns.push(f64s(v));
+    }
+    columns.push(strs(t.flag.iter().map(|f| f.as_str())));
+    let batch = RecordBatch::try_new(schema.clone(), columns).unwrap();
+    write_batches_atomic(path, &schema, &[batch], &BTreeMap::new()).unwrap();
+}
+
+/// Box stresses of replica `r` for states "pre" and "post"; box `skip_box` is absent.
+fn synthetic_boxes(r: usize, skip_box: Option<(i32, i32)>) -> BoxTable {
+    let mut t = BoxTable::default();
+    for (s, factor) in [("pre", 1.0), ("post", 0.9)] {
         for y in IY {
             for x in IX {
-                from.push("pre".to_owned());
-                to.push("post".to_owned());
-                method.push(m.to_owned());
-                ix.push(x);
-                iy.push(y);
-                for (k, v) in bounds(x, y).into_iter().enumerate() {
-                    b[k].push(v);
+                if skip_box == Some((x, y)) {
+                    continue;
                 }
-                n.push(120);
-                let bad = flagged == Some((x, y));
-                let uyy = -(method_factor(m) * base_neg_uyy(protocol, x) + 1e-6 * DELTA[r])
-                    / f64::from(y + 1);
-                let uxx = 2e-5 * f64::from(x) + 1e-6 * DELTA[r];
-                let values = [uxx, 0.0, 0.0, uyy, uxx, uyy, 0.0, 0.0];
-                for (k, v) in values.into_iter().enumerate() {
-                    g[k].push(if bad { f64::NAN } else { v });
+                t.state.push(s.to_owned());
+                t.ix.push(x);
+                t.iy.push(y);
+                let b = bounds(x, y);
+                for (col, v) in [&mut t.x0, &mut t.y0, &mut t.x1, &mut t.y1, &mut t.xc, &mut t.yc]
+                    .into_iter()
+                    .zip(b)
+                {
+                    col.push(v);
                 }
-                flag.push(if bad { "singular" } else { "ok" }.to_owned());
+                t.n_particles.push(150);
+                t.solid_fraction.push(0.8);
+                t.syy.push(factor * base_syy(x, y) + DELTA[r]);
+                t.sxx.push(0.5 * base_syy(x, y) + DELTA[r]);
+                t.sxy.push(10.0 * f64::from(x) + DELTA[r]);
+                t.syx.push(10.0 * f64::from(x));
             }
         }
     }
-    let mut columns = vec![strs(from), strs(to), strs(method), i32s(ix), i32s(iy)];
-    columns.extend(b.into_iter().map(f64s));
-    columns.push(Arc::new(UInt32Array::from(n)));
-    columns.extend(g.into_iter().map(f64s));
-    columns.push(strs(flag));
-    let batch = RecordBatch::try_new(schema.clone(), columns).unwrap();
-    write_batches_atomic(path, &schema, &[batch], &BTreeMap::new()).unwrap();
+    t
+}
+
+/// Strains of replica `r`, pre → post; box `flagged` carries NaN and flag "singular".
+fn synthetic_strain(protocol: ProtocolKind, r: usize, flagged: Option<(i32, i32)>) -> StrainTable {
+    let mut t = StrainTable::default();
+    for m in StrainMethod::ALL {
+        for y in IY {
+            for x in IX {
+                t.from_state.push("pre".to_owned());
+                t.to_state.push("post".to_owned());
+                t.method.push(m);
+                t.ix.push(x);
+                t.iy.push(y);
+                let b = bounds(x, y);
+                for (col, v) in [&mut t.x0, &mut t.y0, &mut t.x1, &mut t.y1, &mut t.xc, &mut t.yc]
+                    .into_iter()
+                    .zip(b)
+                {
+                    col.push(v);
+                }
+                t.n_used.push(120);
+                let bad = flagged == Some((x, y));
+                let uyy = -(method_factor(m.as_str()) * base_neg_uyy(protocol, x)
+                    + 1e-6 * DELTA[r])
+                    / f64::from(y + 1);
+                let uxx = 2e-5 * f64::from(x) + 1e-6 * DELTA[r];
+                let nan_if_bad = |v: f64| if bad { f64::NAN } else { v };
+                t.dux_dx.push(nan_if_bad(uxx));
+                t.dux_dy.push(nan_if_bad(0.0));
+                t.duy_dx.push(nan_if_bad(0.0));
+                t.duy_dy.push(nan_if_bad(uyy));
+                t.uxx.push(nan_if_bad(uxx));
+                t.uyy.push(nan_if_bad(uyy));
+                t.uxy.push(nan_if_bad(0.0));
+                t.rotation.push(nan_if_bad(0.0));
+                t.flag.push(if bad { StrainFlag::Singular } else { StrainFlag::Ok });
+            }
+        }
+    }
+    t
 }
 
 // ------------------------------------------------------------------------------------------
@@ -317,14 +344,10 @@ fn study(with_states: bool) -> Study {
         let dir = job("point", ProtocolKind::PointSource, r, true, None);
         fs::create_dir_all(dir.join("analysis")).unwrap();
         let skip = (r == 2).then_some((2, 1));
-        write_boxes(&dir.join("analysis/boxes.parquet"), r as usize, skip);
+        write_box_table(&dir.join("analysis/boxes.parquet"), &synthetic_boxes(r as usize, skip));
         let flagged = (r == 1).then_some((-1, 0));
-        write_strain(
-            &dir.join("analysis/strain.parquet"),
-            ProtocolKind::PointSource,
-            r as usize,
-            flagged,
-        );
+        let strain = synthetic_strain(ProtocolKind::PointSource, r as usize, flagged);
+        write_strain_table(&dir.join("analysis/strain.parquet"), &strain);
         if with_states {
             write_heap(&dir.join("pre"), "pre", &heap(8, 9.81, 0.3));
             write_heap(&dir.join("post"), "post", &heap(8, 0.9 * 9.81, 0.45));
@@ -334,18 +357,14 @@ fn study(with_states: bool) -> Study {
     for (r, failure) in [(3u32, Some("diverged at t = 0.3 s")), (4, None)] {
         let dir = job("point", ProtocolKind::PointSource, r, false, failure);
         fs::create_dir_all(dir.join("analysis")).unwrap();
-        write_boxes(&dir.join("analysis/boxes.parquet"), 2, None);
+        write_box_table(&dir.join("analysis/boxes.parquet"), &synthetic_boxes(2, None));
     }
     for r in 0..2u32 {
         let dir = job("line", ProtocolKind::LineSource, r, true, None);
         fs::create_dir_all(dir.join("analysis")).unwrap();
-        write_boxes(&dir.join("analysis/boxes.parquet"), r as usize, None);
-        write_strain(
-            &dir.join("analysis/strain.parquet"),
-            ProtocolKind::LineSource,
-            r as usize,
-            None,
-        );
+        write_box_table(&dir.join("analysis/boxes.parquet"), &synthetic_boxes(r as usize, None));
+        let strain = synthetic_strain(ProtocolKind::LineSource, r as usize, None);
+        write_strain_table(&dir.join("analysis/strain.parquet"), &strain);
         if with_states {
             write_heap(&dir.join("pre"), "pre", &heap(6, 9.81, 0.3));
             write_heap(&dir.join("post"), "post", &heap(6, 0.9 * 9.81, 0.4));
@@ -704,4 +723,78 @@ fn report_fields_parquet_columns() {
     assert!(rows.windows(2).all(|w| key(&w[0]) < key(&w[1])));
     // A flagged-only box would be absent; every stored n is ≥ 1.
     assert!(rows.iter().all(|r| r.n >= 1));
+}
+
+/// End to end on real small piles: pour two point-source and two line-source piles of 300
+/// particles, relax gravity by 10 %, analyse, reduce, draw and report. Slow (minutes), so
+/// ignored by default: `cargo test --release --test it report_real -- --ignored`; set
+/// SANDPILE_KEEP_FIGURES=DIR to keep the output.
+#[test]
+#[ignore]
+fn report_real_small_piles_end_to_end() {
+    use sandpile::analysis::{box_stress, strain, AnalysisParams, NamedState};
+
+    let tmp = tempfile::tempdir().unwrap();
+    let out = std::env::var_os("SANDPILE_KEEP_FIGURES")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| tmp.path().join("out"));
+    let params = AnalysisParams { box_side_diameters: 6.0, ..AnalysisParams::default() };
+    let mut jobs = Vec::new();
+    for (group, protocol) in
+        [("point", ProtocolKind::PointSource), ("line", ProtocolKind::LineSource)]
+    {
+        for replica in 0..2u32 {
+            let mut spec = super::protocol::small_spec(protocol, 300);
+            spec.seed = 100 + u64::from(replica);
+            let states = super::protocol::run(&spec, None, None).unwrap();
+            let job_id = format!("{group}-{replica}");
+            let dir = out.join("jobs").join(&job_id);
+            fs::create_dir_all(dir.join("analysis")).unwrap();
+            let grid = params.grid(spec.shapes.mean_diameter, states[0].floor_top);
+            let mut boxes = BoxTable::default();
+            let mut records = Vec::new();
+            for s in &states {
+                write_heap(&dir.join(&s.name), &s.name, &s.snapshot);
+                let named = NamedState { name: &s.name, state: &s.snapshot };
+                boxes.append(box_stress(named, &grid).unwrap());
+                let finite = |x: f64| x.is_finite().then_some(x);
+                records.push(JobStateRecord {
+                    name: s.name.clone(),
+                    gravity: Some(s.snapshot.gravity),
+                    particles: Some(
+                        s.snapshot.particles.fixed.iter().filter(|f| !**f).count() as u64
+                    ),
+                    left_deg: finite(s.angle.left_deg),
+                    right_deg: finite(s.angle.right_deg),
+                    mean_deg: finite(s.angle.mean_deg),
+                });
+            }
+            let pre = NamedState { name: &states[0].name, state: &states[0].snapshot };
+            let mut strains = StrainTable::default();
+            for s in &states[1..] {
+                let post = NamedState { name: &s.name, state: &s.snapshot };
+                strains.append(strain(pre, post, &grid, &params).unwrap().table);
+            }
+            write_box_table(&dir.join("analysis/boxes.parquet"), &boxes);
+            write_strain_table(&dir.join("analysis/strain.parquet"), &strains);
+            jobs.push(JobRecord {
+                job_id,
+                group: group.into(),
+                protocol,
+                replica,
+                dir,
+                done: true,
+                failure: None,
+                states: records,
+            });
+        }
+    }
+    let outcome = report::run(&out, &jobs).unwrap();
+    assert_eq!(outcome.summary.jobs.used, 4);
+    for f in &outcome.figures {
+        let bytes = fs::read(out.join(&f.file)).unwrap();
+        assert_eq!(png_size(&bytes), (f.width, f.height), "{}", f.file);
+    }
+    let md = fs::read_to_string(&outcome.report).unwrap();
+    assert!(md.contains("| angle of repose (point source)"));
 }
