@@ -55,7 +55,8 @@ const FONT: &str = "sans-serif";
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]
 pub enum FigureKind {
-    /// Bottom-row −u_yy of the four methods for one strain increment.
+    /// Bottom-row u_yy of the four methods for one strain increment (oriented as in the
+    /// summary: −u_yy for a compressing increment, u_yy for an expanding one).
     StrainProfile { group: String, from_state: String, to_state: String },
     /// Box stress colour maps of one state.
     StressMaps { group: String, state: String },
@@ -115,9 +116,10 @@ pub fn figure_plan(summary: &ReduceSummary) -> Vec<Figure> {
                     to_state: s.to_state.clone(),
                 },
                 caption: format!(
-                    "Bottom-row vertical strain −u_yy vs x, {} → {}, group {} ({}), by the four \
+                    "Bottom-row vertical strain {} vs x, {} → {}, group {} ({}), by the four \
                      methods; lines are the mean of {piles}, bands ± one standard error \
                      (the paper's Figs. 6–7).",
+                    strain_label(strain_sign(g, &s.from_state, &s.to_state)),
                     s.from_state,
                     s.to_state,
                     g.group,
@@ -329,6 +331,28 @@ fn method_colour(m: FieldMethod) -> RGBColor {
 // ------------------------------------------------------------------------------------------
 // Strain profiles (Figs. 6, 7)
 
+/// Orientation of a strain increment's profiles: the sign of Cundall's dip measure (or of the
+/// first method that has one), −1 (the paper's −u_yy) when none has.
+fn strain_sign(g: &GroupSummary, from: &str, to: &str) -> i32 {
+    let Some(s) = g.strains.iter().find(|s| s.from_state == from && s.to_state == to) else {
+        return -1;
+    };
+    let sign_of = |m: FieldMethod| s.dip_uyy.iter().find(|d| d.method == m).map(|d| d.dip.sign);
+    sign_of(FieldMethod::Cundall)
+        .filter(|&v| v != 0)
+        .or_else(|| s.dip_uyy.iter().map(|d| d.dip.sign).find(|&v| v != 0))
+        .unwrap_or(-1)
+}
+
+/// "−u_yy (compression positive)" or "u_yy (extension positive)".
+fn strain_label(sign: i32) -> &'static str {
+    if sign < 0 {
+        "−u_yy (compression positive)"
+    } else {
+        "u_yy (extension positive)"
+    }
+}
+
 /// Splits points (sorted by ix) into runs of consecutive box columns.
 fn runs(points: &[(i32, f64, f64, f64)]) -> Vec<&[(i32, f64, f64, f64)]> {
     let mut out = Vec::new();
@@ -350,7 +374,8 @@ fn strain_profile(
     from: &str,
     to: &str,
 ) -> Result<Vec<u8>> {
-    // (ix, x, −mean, sem) of each method, eligible boxes only.
+    let sign = f64::from(strain_sign(g, from, to));
+    // (ix, x, sign·mean, sem) of each method, eligible boxes only.
     let series: Vec<(FieldMethod, Vec<(i32, f64, f64, f64)>)> = FieldMethod::STRAINS
         .into_iter()
         .map(|m| {
@@ -366,7 +391,7 @@ fn strain_profile(
                         && r.n >= g.min_replicas
                         && r.mean.is_finite()
                 })
-                .map(|r| (r.ix, r.x, -r.mean, r.sem))
+                .map(|r| (r.ix, r.x, sign * r.mean, r.sem))
                 .collect();
             (m, pts)
         })
@@ -382,8 +407,10 @@ fn strain_profile(
     let e = exponent_for(ylo.abs().max(yhi.abs()));
     let scale = 10f64.powi(-e);
     let (ylo, yhi) = pad(ylo * scale, yhi * scale, 0.06);
+    let label = strain_label(sign as i32);
+    let short = label.split(' ').next().unwrap_or(label);
     let title = format!(
-        "−u_yy in the bottom row, {} → {}, group {} ({}), {} piles",
+        "{short} in the bottom row, {} → {}, group {} ({}), {} piles",
         from,
         to,
         g.group,
@@ -400,7 +427,7 @@ fn strain_profile(
         chart
             .configure_mesh()
             .x_desc("x (m), pile axis at x = 0")
-            .y_desc(format!("−u_yy (compression positive){}", times_ten(e)))
+            .y_desc(format!("{label}{}", times_ten(e)))
             .label_style(font(20))
             .axis_desc_style(font(24))
             .x_label_formatter(&|v| tick(*v))
@@ -467,13 +494,14 @@ fn stride_of(rows: &[&FieldRow]) -> f64 {
         .unwrap_or(1.0)
 }
 
-/// Data ranges covering [xlo, xhi] × [ylo, yhi] with equal scales on a plot of `px` pixels.
+/// Data ranges covering [xlo, xhi] × [ylo, yhi] with equal scales on a plot of `px` pixels:
+/// the shorter side is extended, x on both sides, y upwards only (the floor stays at the
+/// bottom).
 fn equal_aspect(xlo: f64, xhi: f64, ylo: f64, yhi: f64, px: (u32, u32)) -> (f64, f64, f64, f64) {
     let (w, h) = (f64::from(px.0.max(1)), f64::from(px.1.max(1)));
     let (dx, dy) = ((xhi - xlo).max(f64::MIN_POSITIVE), (yhi - ylo).max(f64::MIN_POSITIVE));
     if dx / dy > w / h {
-        let extra = dx * h / w - dy;
-        (xlo, xhi, ylo - 0.5 * extra, yhi + 0.5 * extra)
+        (xlo, xhi, ylo, ylo + dx * h / w)
     } else {
         let extra = dy * w / h - dx;
         (xlo - 0.5 * extra, xhi + 0.5 * extra, ylo, yhi)

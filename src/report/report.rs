@@ -105,6 +105,28 @@ fn dip_text(d: &Dip) -> String {
     }
 }
 
+/// Why a dip measure has no verdict.
+fn why_no_dip(d: &Dip) -> String {
+    if d.sign == 0 {
+        "no eligible bottom-row box".into()
+    } else if d.centre.is_none() {
+        "no eligible centre box".into()
+    } else if d.ratio.is_none() {
+        "profile not positive at its maximum".into()
+    } else {
+        "fewer than two piles in the centre or the maximum box".into()
+    }
+}
+
+/// The oriented strain profile's name: "−u_yy" or "u_yy".
+fn strain_profile_name(sign: i32) -> &'static str {
+    if sign < 0 {
+        "−u_yy"
+    } else {
+        "u_yy"
+    }
+}
+
 /// Cambou/Liao/… rel. RMS against Cundall in the first strain increment `s` of group `g`.
 fn rel_rms(g: &GroupSummary, k: usize, m: FieldMethod) -> Option<f64> {
     g.strains[k].vs_cundall.iter().find(|a| a.method == m).and_then(|a| a.rel_rms)
@@ -147,14 +169,16 @@ fn comparisons(summary: &ReduceSummary) -> Vec<Comparison> {
         }
         for (k, s) in g.strains.iter().enumerate() {
             let pair = format!("{} → {}", s.from_state, s.to_state);
-            let cundall = s.dip_neg_uyy.iter().find(|d| d.method == FieldMethod::Cundall);
+            let cundall = s.dip_uyy.iter().find(|d| d.method == FieldMethod::Cundall);
             let (paper, want_dip) = match g.protocol {
                 ProtocolKind::PointSource => ("dip below the apex", true),
                 ProtocolKind::LineSource => ("no dip", false),
             };
             let verdict = match cundall.map(|d| d.dip.dip) {
                 None => Verdict::Undetermined("no Cundall strain".into()),
-                Some(None) => Verdict::Undetermined("fewer than two piles or no centre box".into()),
+                Some(None) => {
+                    Verdict::Undetermined(cundall.map_or(String::new(), |d| why_no_dip(&d.dip)))
+                }
                 Some(Some(dip)) if dip == want_dip => Verdict::Agrees(
                     if dip { "significant dip" } else { "no significant dip" }.into(),
                 ),
@@ -163,10 +187,12 @@ fn comparisons(summary: &ReduceSummary) -> Vec<Comparison> {
                 ),
             };
             out.push(Comparison {
-                item: format!("dip of −u_yy in the bottom row (Cundall), {pair}"),
+                item: format!("dip of the bottom-row u_yy below the apex (Cundall), {pair}"),
                 group: g.group.clone(),
                 paper: format!("{paper} ({proto})"),
-                ours: cundall.map_or("—".into(), |d| dip_text(&d.dip)),
+                ours: cundall.map_or("—".into(), |d| {
+                    format!("{} (profile {})", dip_text(&d.dip), strain_profile_name(d.dip.sign))
+                }),
                 verdict,
             });
             let cambou = rel_rms(g, k, FieldMethod::Cambou);
@@ -399,7 +425,7 @@ fn group_section(
                 stat(&s.angle_left_deg, 1, "°"),
                 stat(&s.angle_right_deg, 1, "°"),
                 stat(&s.angle_mean_deg, 1, "°"),
-                dip_text(&s.dip_neg_syy),
+                dip_text(&s.dip_syy),
                 num(s.peaks.neg_sxx, 1),
                 num(s.peaks.neg_syy, 1),
                 num(s.peaks.abs_sxy, 1),
@@ -411,17 +437,18 @@ fn group_section(
         let _ = writeln!(md, "Strain {} → {}, bottom row:\n", s.from_state, s.to_state);
         let _ = writeln!(
             md,
-            "| method | −u_yy at x = 0 | max −u_yy (at x) | dip ratio R | significant dip | \
+            "| method | profile | at x = 0 | maximum (at x) | dip ratio R | significant dip | \
              rel. RMS vs Cundall | max rel. vs Cundall | boxes compared |"
         );
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
-        for d in &s.dip_neg_uyy {
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+        for d in &s.dip_uyy {
             let a = s.vs_cundall.iter().find(|a| a.method == d.method);
             let sci = |x: Option<f64>| x.map_or_else(|| "—".to_owned(), |v| format!("{v:.3e}"));
             let _ = writeln!(
                 md,
-                "| {} | {} | {} ({} m) | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} ({} m) | {} | {} | {} | {} | {} |",
                 d.method.label(),
+                strain_profile_name(d.dip.sign),
                 sci(d.dip.centre),
                 sci(d.dip.max),
                 num(d.dip.x_max, 3),
@@ -460,12 +487,16 @@ fn notes(md: &mut String) {
     let _ = writeln!(md, "## Definitions\n");
     for line in [
         "Signs: the analysis stores stress with compression negative and strain with extension \
-         positive; this report and the figures show −σ and −u_yy, compression positive.",
+         positive; this report and the figures show −σ (compression positive). The sign of u_yy \
+         follows the direction of the gravity change (a reduction unloads the pile, which \
+         expands: u_yy > 0); strain profiles are shown oriented so that they are positive on \
+         balance, as −u_yy (compression positive) or u_yy (extension positive), and the column \
+         or axis says which. The paper plots −u_yy; a dip concerns the magnitude either way.",
         "Ensemble mean of a box: over the replicas with a finite value there (a flagged strain \
          box has no value and does not count); s.e.m. = sd/√n with the sample sd, undefined for n < 2. \
          Eligible boxes rest on at least ⌈N/2⌉ of the N used replicas; maxima, dips and method \
          comparisons use eligible boxes only.",
-        "Dip ratio R = c/M on the bottom-row profile of −u_yy or −σ_yy: c at the centre box \
+        "Dip ratio R = c/M on the oriented bottom-row profile of u_yy or σ_yy: c at the centre box \
          (x = 0), M the largest eligible value. δR = √(s_c² + R² s_M²)/|M| from the standard \
          errors of the two boxes (independent); R = 1 exactly when the maximum is the centre. A \
          dip is significant when R + 2δR < 1.",
@@ -502,7 +533,7 @@ mod tests {
             angle_left_deg: Stat::default(),
             angle_right_deg: Stat::default(),
             angle_mean_deg: Stat::default(),
-            dip_neg_syy: Dip::default(),
+            dip_syy: Dip::default(),
             peaks: StressPeaks { neg_sxx: Some(sxx), neg_syy: Some(syy), abs_sxy: Some(sxy) },
         }
     }

@@ -10,10 +10,16 @@
 //!
 //! # Dip measure
 //!
-//! On the bottom-row ensemble profile of f = −u_yy (per strain method) or f = −σ_yy (per
-//! state), both compression positive: c = f at the centre box (ix = 0, on the pile axis),
-//! M = f at the eligible box where f is largest (at x_max), and the ratio R = c/M. A pile
-//! without a dip has its maximum at the centre, R = 1; a dip gives R < 1.
+//! The bottom-row ensemble profile of q = u_yy (per strain method) or q = σ_yy (per state) is
+//! first **oriented**: f = sign·q with sign = ±1 chosen so that Σ f over the eligible boxes is
+//! positive. For stress that is −σ_yy (compression positive). For strain it depends on the
+//! direction of the gravity change: a reduction unloads the pile, which expands (u_yy > 0, so
+//! f = u_yy); an increase compresses it (f = −u_yy, the paper's plotted quantity). A dip is a
+//! property of the magnitude, so both are measured the same way.
+//!
+//! On f: c = f at the centre box (ix = 0, on the pile axis), M = f at the eligible box where f is
+//! largest (at x_max), and the ratio R = c/M. A pile without a dip has its maximum at the
+//! centre, R = 1; a dip gives R < 1.
 //!
 //! The uncertainty is first-order error propagation from the standard errors s_c, s_M of the
 //! two box means, treated as independent (they are different boxes):
@@ -25,7 +31,7 @@
 //! When the maximum is the centre box itself, R = 1 by construction and δR = 0. The maximum of
 //! a noisy profile is biased upwards, so R is biased slightly low; the dip is called
 //! significant (`dip = true`) only when R + 2δR < 1, and `dip` is null when δR is unknown
-//! (fewer than two replicas).
+//! (fewer than two replicas in the centre or the maximum box, or no centre box).
 //!
 //! # Method agreement
 //!
@@ -108,7 +114,10 @@ impl Stat {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Dip {
-    /// c and its standard error (compression positive).
+    /// Orientation: the profile measured is f = sign·q (q = u_yy or σ_yy); 0 when there is no
+    /// eligible box.
+    pub sign: i32,
+    /// c and its standard error (of f).
     pub centre: Option<f64>,
     pub centre_sem: Option<f64>,
     /// M, its standard error and the box centre x_max in m.
@@ -145,12 +154,12 @@ pub struct StateSummary {
     pub angle_left_deg: Stat,
     pub angle_right_deg: Stat,
     pub angle_mean_deg: Stat,
-    /// Dip of −σ_yy in the bottom row.
-    pub dip_neg_syy: Dip,
+    /// Dip of the bottom-row σ_yy profile (oriented: −σ_yy).
+    pub dip_syy: Dip,
     pub peaks: StressPeaks,
 }
 
-/// Dip of −u_yy of one method.
+/// Dip of the bottom-row u_yy profile of one method (oriented, see the module documentation).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MethodDip {
@@ -176,7 +185,7 @@ pub struct StrainSummary {
     pub from_state: String,
     pub to_state: String,
     /// Per method, in method order.
-    pub dip_neg_uyy: Vec<MethodDip>,
+    pub dip_uyy: Vec<MethodDip>,
     /// Per method other than Cundall.
     pub vs_cundall: Vec<MethodAgreement>,
 }
@@ -334,7 +343,7 @@ fn state_summaries(used: &[&JobRecord], rows: &[&FieldRow], min: u32) -> Vec<Sta
                 angle_left_deg: stat(&|s| s.left_deg),
                 angle_right_deg: stat(&|s| s.right_deg),
                 angle_mean_deg: stat(&|s| s.mean_deg),
-                dip_neg_syy: dip(&bottom_syy, min),
+                dip_syy: dip(&bottom_syy, min),
                 peaks: StressPeaks {
                     neg_sxx: peak(&sxx, |v| -v),
                     neg_syy: peak(&syy, |v| -v),
@@ -373,7 +382,7 @@ fn strain_summaries(rows: &[&FieldRow], min: u32) -> Vec<StrainSummary> {
             StrainSummary {
                 from_state: from.to_owned(),
                 to_state: to.to_owned(),
-                dip_neg_uyy: present
+                dip_uyy: present
                     .iter()
                     .map(|&m| MethodDip { method: m, dip: dip(&bottom_uyy(m), min) })
                     .collect(),
@@ -387,25 +396,32 @@ fn strain_summaries(rows: &[&FieldRow], min: u32) -> Vec<StrainSummary> {
         .collect()
 }
 
-/// The dip measure of a bottom-row profile (rows of one quantity with iy = 0), on −mean.
+/// The dip measure of a bottom-row profile (rows of one quantity with iy = 0), oriented so that
+/// it is positive on balance (module documentation).
 pub(crate) fn dip(rows: &[&FieldRow], min: u32) -> Dip {
     let eligible: Vec<&FieldRow> =
         rows.iter().filter(|r| r.n >= min && r.mean.is_finite()).copied().collect();
+    if eligible.is_empty() {
+        return Dip::default();
+    }
+    let sign = if eligible.iter().map(|r| r.mean).sum::<f64>() >= 0.0 { 1 } else { -1 };
+    let f = |r: &FieldRow| f64::from(sign) * r.mean;
     let centre = eligible.iter().find(|r| r.ix == 0);
     let top = eligible.iter().fold(None::<&FieldRow>, |best, r| match best {
-        Some(b) if -b.mean >= -r.mean => Some(b),
+        Some(b) if f(b) >= f(r) => Some(b),
         _ => Some(r),
     });
     let mut d = Dip {
-        centre: centre.map(|r| -r.mean),
+        sign,
+        centre: centre.map(|r| f(r)),
         centre_sem: centre.and_then(|r| finite(r.sem)),
-        max: top.map(|r| -r.mean),
+        max: top.map(|r| f(r)),
         max_sem: top.and_then(|r| finite(r.sem)),
         x_max: top.map(|r| r.x),
         ..Dip::default()
     };
     let (Some(c), Some(t)) = (centre, top) else { return d };
-    let (cv, mv) = (-c.mean, -t.mean);
+    let (cv, mv) = (f(c), f(t));
     if mv <= 0.0 {
         return d;
     }
@@ -476,4 +492,79 @@ pub fn read_summary(output_dir: &Path) -> Result<ReduceSummary> {
 
 fn io_error(path: &Path, source: std::io::Error) -> crate::store::StoreError {
     crate::store::StoreError::Io { op: "reading", path: path.to_path_buf(), source }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(ix: i32, mean: f64, sem: f64, n: u32) -> FieldRow {
+        FieldRow {
+            group: "g".into(),
+            method: FieldMethod::Cundall,
+            from_state: "pre".into(),
+            to_state: Some("post".into()),
+            component: Component::Uyy,
+            ix,
+            iy: 0,
+            x: f64::from(ix),
+            y: 0.5,
+            x0: f64::from(ix) - 0.5,
+            y0: 0.0,
+            x1: f64::from(ix) + 0.5,
+            y1: 1.0,
+            mean,
+            sem,
+            n,
+        }
+    }
+
+    #[test]
+    fn dip_of_an_expanding_profile_is_oriented() {
+        // u_yy > 0 (gravity reduced): the profile is u_yy itself, with a dip at the centre.
+        let rows = [row(-1, 2.0, 0.1, 3), row(0, 1.0, 0.1, 3), row(1, 1.8, 0.1, 3)];
+        let refs: Vec<&FieldRow> = rows.iter().collect();
+        let d = dip(&refs, 2);
+        assert_eq!(d.sign, 1);
+        assert_eq!((d.centre, d.max, d.x_max), (Some(1.0), Some(2.0), Some(-1.0)));
+        assert_eq!(d.ratio, Some(0.5));
+        let sem = (0.01f64 + 0.25 * 0.01).sqrt() / 2.0;
+        assert!((d.ratio_sem.unwrap() - sem).abs() < 1e-15);
+        assert_eq!(d.dip, Some(true));
+        // The same profile compressing (u_yy < 0) gives the same measure with sign −1.
+        let neg: Vec<FieldRow> =
+            rows.iter().map(|r| FieldRow { mean: -r.mean, ..r.clone() }).collect();
+        let refs: Vec<&FieldRow> = neg.iter().collect();
+        let e = dip(&refs, 2);
+        assert_eq!(e.sign, -1);
+        assert_eq!((e.ratio, e.ratio_sem, e.dip), (d.ratio, d.ratio_sem, d.dip));
+    }
+
+    #[test]
+    fn dip_ignores_boxes_on_too_few_replicas_and_needs_errors() {
+        // The box at ix = 1 rests on one replica only: not eligible with min = 2.
+        let rows = [row(-1, 1.5, 0.1, 2), row(0, 1.0, f64::NAN, 2), row(1, 9.0, 0.1, 1)];
+        let refs: Vec<&FieldRow> = rows.iter().collect();
+        let d = dip(&refs, 2);
+        assert_eq!(d.x_max, Some(-1.0));
+        assert_eq!(d.ratio_sem, None);
+        assert_eq!(d.dip, None, "no error estimate, no verdict");
+        // No centre box.
+        let refs: Vec<&FieldRow> = rows[..1].iter().collect();
+        let d = dip(&refs, 2);
+        assert_eq!((d.centre, d.ratio, d.sign), (None, None, 1));
+        assert_eq!(dip(&[], 1), Dip::default());
+    }
+
+    #[test]
+    fn agreement_is_relative_rms_and_max() {
+        let c = [row(0, 2.0, 0.0, 2), row(1, 1.0, 0.0, 2), row(2, 5.0, 0.0, 1)];
+        let m: Vec<FieldRow> =
+            c.iter().map(|r| FieldRow { mean: 1.1 * r.mean, ..r.clone() }).collect();
+        let (c, m): (Vec<&FieldRow>, Vec<&FieldRow>) = (c.iter().collect(), m.iter().collect());
+        let a = agreement(FieldMethod::Liao, &m, &c, 2);
+        assert_eq!(a.boxes, 2, "box 2 rests on one replica");
+        assert!((a.rel_rms.unwrap() - 0.1).abs() < 1e-12);
+        assert!((a.max_rel.unwrap() - 0.1).abs() < 1e-12);
+    }
 }

@@ -496,7 +496,7 @@ fn report_reduce_gives_known_means_and_standard_errors() {
     assert!(close(agree(FieldMethod::Liao).rel_rms.unwrap(), 0.35, 0.02));
     assert!(close(agree(FieldMethod::Derivative).rel_rms.unwrap(), 0.10, 0.02));
     assert_eq!(agree(FieldMethod::Cambou).boxes, 5);
-    let cundall = strain.dip_neg_uyy.iter().find(|d| d.method == FieldMethod::Cundall).unwrap();
+    let cundall = strain.dip_uyy.iter().find(|d| d.method == FieldMethod::Cundall).unwrap();
     let centre = 1.0e-4 + 1e-6;
     assert!(close(cundall.dip.centre.unwrap(), centre, 1e-12));
     // Box −1 lost replica 1 (offset 0): the mean of offsets −1 and 4 makes it the maximum.
@@ -505,12 +505,13 @@ fn report_reduce_gives_known_means_and_standard_errors() {
     assert!(close(cundall.dip.max.unwrap(), max, 1e-12), "{cundall:?}");
     assert!(close(cundall.dip.ratio.unwrap(), centre / max, 1e-12));
     assert_eq!(cundall.dip.dip, Some(true));
+    assert_eq!(cundall.dip.sign, -1, "u_yy < 0: shown as −u_yy");
     let line = summary.group("line").unwrap();
-    let d = &line.strains[0].dip_neg_uyy[1];
+    let d = &line.strains[0].dip_uyy[1];
     assert_eq!(d.method, FieldMethod::Cundall);
     assert_eq!((d.dip.ratio, d.dip.ratio_sem, d.dip.dip), (Some(1.0), Some(0.0), Some(false)));
     // −σ_yy peaks at the centre in both groups: no dip.
-    assert_eq!(pre.dip_neg_syy.ratio, Some(1.0));
+    assert_eq!((pre.dip_syy.ratio, pre.dip_syy.sign), (Some(1.0), -1));
     assert!(close(pre.peaks.neg_syy.unwrap(), 1000.0 - 1.0, 1e-14));
 
     // The summary on disk is the one returned.
@@ -640,7 +641,8 @@ fn report_figures_and_report_are_written() {
     assert!(md.contains("Liao vs Cundall"));
     assert!(!md.contains("NaN"), "{md}");
     // A line-source pile without a dip, a point-source pile with one: both agree.
-    let dips: Vec<&str> = md.lines().filter(|l| l.contains("| dip of −u_yy")).collect();
+    let dips: Vec<&str> =
+        md.lines().filter(|l| l.contains("| dip of the bottom-row u_yy")).collect();
     assert_eq!(dips.len(), 2);
     assert!(dips.iter().all(|l| l.contains("**agrees**")), "{dips:?}");
 
