@@ -353,12 +353,23 @@ fn strain_label(sign: i32) -> &'static str {
     }
 }
 
+/// One box of a plotted profile.
+#[derive(Debug, Clone, Copy)]
+struct ProfilePoint {
+    ix: i32,
+    /// Box centre, m.
+    x: f64,
+    /// Oriented mean and its standard error (0 when unknown: no band).
+    value: f64,
+    band: f64,
+}
+
 /// Splits points (sorted by ix) into runs of consecutive box columns.
-fn runs(points: &[(i32, f64, f64, f64)]) -> Vec<&[(i32, f64, f64, f64)]> {
+fn runs(points: &[ProfilePoint]) -> Vec<&[ProfilePoint]> {
     let mut out = Vec::new();
     let mut start = 0;
     for k in 1..=points.len() {
-        if k == points.len() || points[k].0 != points[k - 1].0 + 1 {
+        if k == points.len() || points[k].ix != points[k - 1].ix + 1 {
             out.push(&points[start..k]);
             start = k;
         }
@@ -376,7 +387,7 @@ fn strain_profile(
 ) -> Result<Vec<u8>> {
     let sign = f64::from(strain_sign(g, from, to));
     // (ix, x, sign·mean, sem) of each method, eligible boxes only.
-    let series: Vec<(FieldMethod, Vec<(i32, f64, f64, f64)>)> = FieldMethod::STRAINS
+    let series: Vec<(FieldMethod, Vec<ProfilePoint>)> = FieldMethod::STRAINS
         .into_iter()
         .map(|m| {
             let pts = rows
@@ -391,7 +402,12 @@ fn strain_profile(
                         && r.n >= g.min_replicas
                         && r.mean.is_finite()
                 })
-                .map(|r| (r.ix, r.x, sign * r.mean, r.sem))
+                .map(|r| ProfilePoint {
+                    ix: r.ix,
+                    x: r.x,
+                    value: sign * r.mean,
+                    band: if r.sem.is_finite() { r.sem } else { 0.0 },
+                })
                 .collect();
             (m, pts)
         })
@@ -399,11 +415,10 @@ fn strain_profile(
     let all = series.iter().flat_map(|(_, p)| p.iter());
     let half = rows.iter().find(|r| r.group == g.group).map_or(0.0, |r| 0.5 * (r.x1 - r.x0));
     let (xlo, xhi) =
-        all.clone().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.1), b.max(p.1)));
+        all.clone().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.x), b.max(p.x)));
     let (xlo, xhi) = if xlo <= xhi { (xlo - half, xhi + half) } else { (-1.0, 1.0) };
-    let band = |p: &(i32, f64, f64, f64)| if p.3.is_finite() { p.3 } else { 0.0 };
     let (ylo, yhi) =
-        all.fold((0.0f64, 0.0f64), |(a, b), p| (a.min(p.2 - band(p)), b.max(p.2 + band(p))));
+        all.fold((0.0f64, 0.0f64), |(a, b), p| (a.min(p.value - p.band), b.max(p.value + p.band)));
     let e = exponent_for(ylo.abs().max(yhi.abs()));
     let scale = 10f64.powi(-e);
     let (ylo, yhi) = pad(ylo * scale, yhi * scale, 0.06);
@@ -443,8 +458,8 @@ fn strain_profile(
             let colour = method_colour(*m);
             for run in runs(pts) {
                 let mut poly: Vec<(f64, f64)> =
-                    run.iter().map(|p| (p.1, (p.2 + band(p)) * scale)).collect();
-                poly.extend(run.iter().rev().map(|p| (p.1, (p.2 - band(p)) * scale)));
+                    run.iter().map(|p| (p.x, (p.value + p.band) * scale)).collect();
+                poly.extend(run.iter().rev().map(|p| (p.x, (p.value - p.band) * scale)));
                 chart
                     .draw_series(std::iter::once(Polygon::new(poly, colour.mix(0.18).filled())))?;
             }
@@ -455,7 +470,7 @@ fn strain_profile(
             let mut first = true;
             for run in runs(pts) {
                 let line = chart.draw_series(std::iter::once(PathElement::new(
-                    run.iter().map(|p| (p.1, p.2 * scale)).collect::<Vec<_>>(),
+                    run.iter().map(|p| (p.x, p.value * scale)).collect::<Vec<_>>(),
                     style,
                 )))?;
                 if first {
@@ -465,7 +480,7 @@ fn strain_profile(
                     first = false;
                 }
                 chart.draw_series(
-                    run.iter().map(|p| Circle::new((p.1, p.2 * scale), 4, colour.filled())),
+                    run.iter().map(|p| Circle::new((p.x, p.value * scale), 4, colour.filled())),
                 )?;
             }
         }
@@ -722,13 +737,13 @@ fn pile(fig: &Figure, g: &GroupSummary, state_dir: &Path) -> Result<Vec<u8>> {
         if fn_max > 0.0 {
             let chains = (0..c.len()).filter_map(|k| {
                 let width = MAX_CHAIN_WIDTH * diameter * c.fn_total[k] / fn_max;
-                if !(width * pixels_per_m >= MIN_CHAIN_PIXELS) {
+                if !width.is_finite() || width * pixels_per_m < MIN_CHAIN_PIXELS {
                     return None;
                 }
                 let (a, b) = (centre_of(c.i[k])?, centre_of(c.j[k])?);
                 let (ax, ay, bx, by) = (p.x[a], p.y[a], p.x[b], p.y[b]);
                 let len = (bx - ax).hypot(by - ay);
-                if !(len > 0.0) {
+                if !len.is_finite() || len <= 0.0 {
                     return None;
                 }
                 let (nx, ny) = (-(by - ay) / len * 0.5 * width, (bx - ax) / len * 0.5 * width);
@@ -897,7 +912,8 @@ mod tests {
         assert_eq!(tick(-1e-17), "0");
         assert_eq!(tick(200.0), "200");
         assert_eq!(friction_of(r#"{"spec":{"material":{"friction":0.54}}}"#), Some(0.54));
-        let pts = [(0, 0.0, 0.0, 0.0), (1, 0.0, 0.0, 0.0), (3, 0.0, 0.0, 0.0)];
+        let at = |ix| ProfilePoint { ix, x: 0.0, value: 0.0, band: 0.0 };
+        let pts = [at(0), at(1), at(3)];
         assert_eq!(runs(&pts).iter().map(|r| r.len()).collect::<Vec<_>>(), [2, 1]);
         let (x0, x1, y0, y1) = equal_aspect(0.0, 4.0, 0.0, 1.0, (200, 100));
         assert!(((x1 - x0) / (y1 - y0) - 2.0).abs() < 1e-12);

@@ -406,16 +406,16 @@ pub(crate) fn dip(rows: &[&FieldRow], min: u32) -> Dip {
     }
     let sign = if eligible.iter().map(|r| r.mean).sum::<f64>() >= 0.0 { 1 } else { -1 };
     let f = |r: &FieldRow| f64::from(sign) * r.mean;
-    let centre = eligible.iter().find(|r| r.ix == 0);
-    let top = eligible.iter().fold(None::<&FieldRow>, |best, r| match best {
+    let centre = eligible.iter().copied().find(|r| r.ix == 0);
+    let top = eligible.iter().copied().fold(None::<&FieldRow>, |best, r| match best {
         Some(b) if f(b) >= f(r) => Some(b),
         _ => Some(r),
     });
     let mut d = Dip {
         sign,
-        centre: centre.map(|r| f(r)),
+        centre: centre.map(f),
         centre_sem: centre.and_then(|r| finite(r.sem)),
-        max: top.map(|r| f(r)),
+        max: top.map(f),
         max_sem: top.and_then(|r| finite(r.sem)),
         x_max: top.map(|r| r.x),
         ..Dip::default()
