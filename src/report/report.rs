@@ -157,7 +157,9 @@ fn comparisons(summary: &ReduceSummary) -> Vec<Comparison> {
                 Some(a) if (a - paper).abs() <= ANGLE_TOLERANCE_DEG => {
                     Verdict::Agrees(format!("within ±{ANGLE_TOLERANCE_DEG}°"))
                 }
-                Some(a) => Verdict::Disagrees(format!("off by {:+.1}°", a - paper)),
+                Some(a) => {
+                    Verdict::Disagrees(format!("off by {:+.1}°", a - paper).replace('-', "−"))
+                }
             };
             out.push(Comparison {
                 item: format!("angle of repose ({proto}), state {}", s.state),

@@ -593,6 +593,21 @@ fn report_reduce_is_deterministic_and_independent_of_job_order() {
 }
 
 #[test]
+fn report_reduce_of_no_jobs_writes_empty_tables() {
+    let tmp = tempfile::tempdir().unwrap();
+    let summary = reduce(tmp.path(), &[]).unwrap();
+    assert_eq!((summary.jobs.listed, summary.groups.len()), (0, 0));
+    assert!(read_fields(&tmp.path().join("reduced/fields.parquet")).unwrap().is_empty());
+    assert_eq!(
+        read_table(&tmp.path().join("reduced/profiles.parquet")).unwrap().batch.num_rows(),
+        0
+    );
+    assert!(figure_plan(&summary).is_empty());
+    let md = fs::read_to_string(write_report(tmp.path(), &summary).unwrap()).unwrap();
+    assert!(md.contains("**0 used** of 0 listed"), "{md}");
+}
+
+#[test]
 fn report_rejects_a_group_with_two_protocols() {
     let s = study(false);
     let mut jobs = s.jobs.clone();
