@@ -1,10 +1,13 @@
 //! `study`: the command-line front of sandpile. Parses arguments, calls the library, prints the
 //! error chain once and maps the result to an exit code.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::{Parser, Subcommand};
+use sandpile::slurm::SlurmOptions;
+use sandpile::study::{self, Plan, ProgressMode, RunOptions};
 
 #[derive(Parser)]
 #[command(name = "study", version, about = "2D polygon DEM sand-pile studies")]
@@ -15,6 +18,116 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Check a study manifest and print its plan; nothing is run.
+    Validate {
+        manifest: PathBuf,
+        /// Output directory (overrides the manifest's).
+        #[arg(long)]
+        output: Option<PathBuf>,
+        /// List every job id and seed.
+        #[arg(long)]
+        jobs: bool,
+    },
+    /// Print the JSON Schema of study manifests.
+    Schema,
+    /// Run every job of a study not yet done (resuming interrupted ones, retrying failed ones).
+    Run {
+        manifest: PathBuf,
+        /// Output directory (overrides the manifest's).
+        #[arg(long)]
+        output: Option<PathBuf>,
+        /// Jobs run at once (default: the machine's cores).
+        #[arg(long)]
+        workers: Option<usize>,
+        /// Force-loop threads per job (default: cores / running jobs).
+        #[arg(long)]
+        threads_per_job: Option<usize>,
+        /// Move job directories of other parameters to <output>/superseded/ and go on.
+        #[arg(long)]
+        force: bool,
+        /// Wall-clock seconds between checkpoints of a job.
+        #[arg(long, default_value_t = 60.0)]
+        checkpoint_interval: f64,
+        /// How progress is shown on stderr.
+        #[arg(long, value_enum, default_value_t = ProgressMode::Auto)]
+        progress: ProgressMode,
+        /// Seconds between summaries when progress is shown as lines.
+        #[arg(long, default_value_t = 30.0)]
+        summary_interval: f64,
+        /// Run only the K-th job of the plan (plan order, as `validate --jobs` lists them), as a
+        /// Slurm array task does; exits non-zero unless that job is done at the end. Force-loop
+        /// threads default to SLURM_CPUS_PER_TASK (or SLURM_CPUS_ON_NODE) when set.
+        #[arg(long, value_name = "K")]
+        job_index: Option<usize>,
+    },
+    /// Print the state of every job of a study (and, if it was submitted with `study slurm`,
+    /// Slurm's view of its tasks); exits 1 unless every job is done.
+    Status {
+        manifest: PathBuf,
+        /// Output directory (overrides the manifest's).
+        #[arg(long)]
+        output: Option<PathBuf>,
+    },
+    /// Submit the jobs not yet done (pending, failed, interrupted) to Slurm: one job array and
+    /// a reducer job that runs `study reduce` after it (afterany). Scripts and logs go to
+    /// <output>/slurm/.
+    Slurm {
+        manifest: PathBuf,
+        /// Output directory (overrides the manifest's); must be on a filesystem every node sees.
+        #[arg(long)]
+        output: Option<PathBuf>,
+        /// sbatch --partition.
+        #[arg(long)]
+        partition: Option<String>,
+        /// sbatch --time of each task, e.g. 12:00:00 (the task checkpoints 120 s before it).
+        #[arg(long)]
+        time: Option<String>,
+        /// sbatch --cpus-per-task: the force-loop threads of each job.
+        #[arg(long)]
+        cpus_per_task: Option<u32>,
+        /// sbatch --mem, e.g. 4G.
+        #[arg(long)]
+        mem: Option<String>,
+        /// sbatch --account.
+        #[arg(long)]
+        account: Option<String>,
+        /// At most L array tasks run at once (--array=0-N%L).
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Further sbatch options, as one shell-quoted string: --extra '--qos=high --exclusive'.
+        #[arg(long, allow_hyphen_values = true)]
+        extra: Option<String>,
+        /// sbatch --job-name (default: sandpile).
+        #[arg(long)]
+        job_name: Option<String>,
+        /// Write the scripts and print what would be submitted; submit nothing.
+        #[arg(long)]
+        dry_run: bool,
+    },
+    /// Check that every job of a study is done (exit 1 listing those that are not), then reduce
+    /// the study's results. Run by the Slurm reducer job.
+    Reduce {
+        manifest: PathBuf,
+        /// Output directory (overrides the manifest's).
+        #[arg(long)]
+        output: Option<PathBuf>,
+    },
+    /// Recompute the analysis from stored states, without simulating: of every done job of a
+    /// manifest, or of a directory holding states (particles.parquet + contacts.parquet, in it
+    /// or in its subdirectories).
+    Analyze {
+        /// A study manifest (.json) or a directory of states.
+        target: PathBuf,
+        /// Output directory of a manifest (overrides the manifest's).
+        #[arg(long)]
+        output: Option<PathBuf>,
+        /// RVE box side in mean particle diameters (default: the manifest's, 12).
+        #[arg(long)]
+        box_size: Option<f64>,
+        /// State the strains start from (directories only; default: pre).
+        #[arg(long)]
+        from: Option<String>,
+    },
     /// Time the engine on a dense, settled heap and print one JSON line of figures.
     Bench {
         /// Number of movable polygons.
@@ -42,7 +155,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(code) => ExitCode::from(code),
         Err(err) => {
             eprintln!("error: {err:#}");
             ExitCode::FAILURE
@@ -50,8 +163,104 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(cli: Cli) -> anyhow::Result<()> {
+fn seconds(s: f64, what: &str) -> anyhow::Result<Duration> {
+    Duration::try_from_secs_f64(s)
+        .map_err(|_| anyhow::anyhow!("--{what}: expected seconds ≥ 0, found {s}"))
+}
+
+fn run(cli: Cli) -> anyhow::Result<u8> {
     match cli.command {
+        Command::Validate { manifest, output, jobs } => {
+            let plan = Plan::load(&manifest, output.as_deref())?;
+            println!("{}", study::describe_plan(&plan, jobs));
+            Ok(0)
+        }
+        Command::Schema => {
+            print!("{}", study::manifest_schema_json());
+            Ok(0)
+        }
+        Command::Run {
+            manifest,
+            output,
+            workers,
+            threads_per_job,
+            force,
+            checkpoint_interval,
+            progress,
+            summary_interval,
+            job_index,
+        } => {
+            let plan = Plan::load(&manifest, output.as_deref())?;
+            let threads_per_job = match (threads_per_job, job_index) {
+                (Some(t), _) => Some(t),
+                (None, Some(_)) => slurm_cpus(),
+                (None, None) => None,
+            };
+            let opts = RunOptions {
+                workers,
+                threads_per_job,
+                job_index,
+                force,
+                checkpoint_interval: seconds(checkpoint_interval, "checkpoint-interval")?,
+                progress,
+                summary_interval: seconds(summary_interval, "summary-interval")?,
+                abort_at_step: None,
+            };
+            let cancel = study::cancel_on_signals()?;
+            let summary = study::run_study(&plan, &opts, &cancel)?;
+            eprintln!("{}", study::run::describe_summary(&summary, &manifest));
+            Ok(summary.exit_code())
+        }
+        Command::Status { manifest, output } => {
+            let plan = Plan::load(&manifest, output.as_deref())?;
+            let report = study::study_status(&plan)?;
+            println!("{report}");
+            if let Some(slurm) = study::submit::slurm_status(&plan)? {
+                println!("{slurm}");
+            }
+            let done = report.count(study::ledger::JobStatus::Done);
+            Ok(u8::from(done < report.rows.len()))
+        }
+        Command::Slurm {
+            manifest,
+            output,
+            partition,
+            time,
+            cpus_per_task,
+            mem,
+            account,
+            limit,
+            extra,
+            job_name,
+            dry_run,
+        } => {
+            let plan = Plan::load(&manifest, output.as_deref())?;
+            let defaults = SlurmOptions::default();
+            let opts = SlurmOptions {
+                job_name: job_name.unwrap_or(defaults.job_name),
+                partition,
+                time,
+                cpus_per_task,
+                mem,
+                account,
+                extra: match extra {
+                    Some(e) => sandpile::slurm::split_extra(&e)?,
+                    None => Vec::new(),
+                },
+                array_limit: limit,
+                signal_lead_secs: defaults.signal_lead_secs,
+            };
+            slurm(&plan, &opts, dry_run)
+        }
+        Command::Reduce { manifest, output } => {
+            let plan = Plan::load(&manifest, output.as_deref())?;
+            let report = study::reduce::reduce_study(&plan)?;
+            println!("{report}");
+            Ok(report.exit_code())
+        }
+        Command::Analyze { target, output, box_size, from } => {
+            analyze(&target, output, box_size, from)
+        }
         Command::Bench { particles, steps, threads, seed, cache_dir, no_cache } => {
             let cache_dir = if no_cache {
                 None
@@ -65,7 +274,78 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let cfg = sandpile::bench::BenchConfig { particles, steps, threads, seed, cache_dir };
             let report = sandpile::bench::run(&cfg, &mut |line| eprintln!("{line}"))?;
             println!("{}", serde_json::to_string(&report)?);
-            Ok(())
+            Ok(0)
         }
     }
+}
+
+/// Threads a Slurm task was given, from the environment Slurm sets.
+fn slurm_cpus() -> Option<usize> {
+    ["SLURM_CPUS_PER_TASK", "SLURM_CPUS_ON_NODE"]
+        .iter()
+        .find_map(|v| std::env::var(v).ok()?.trim().parse::<usize>().ok())
+        .filter(|&n| n > 0)
+}
+
+fn slurm(plan: &Plan, opts: &SlurmOptions, dry_run: bool) -> anyhow::Result<u8> {
+    use sandpile::study::submit::{submit_study, SlurmOutcome};
+    match submit_study(plan, opts, dry_run, &mut |line| eprintln!("{line}"))? {
+        SlurmOutcome::NothingToDo { done, active } => {
+            if active.is_empty() {
+                println!("nothing to submit: all {done} jobs are done");
+            } else {
+                println!(
+                    "nothing to submit: {done} jobs done, {} still queued or running",
+                    active.len()
+                );
+            }
+        }
+        SlurmOutcome::DryRun { job_indices, array_script, reducer_script } => {
+            println!("dry run, nothing submitted; would run:");
+            println!(
+                "  sbatch --parsable {}    # array of {} tasks: plan jobs {:?}",
+                array_script.display(),
+                job_indices.len(),
+                job_indices
+            );
+            println!(
+                "  sbatch --parsable --dependency=afterany:<array job id> {}",
+                reducer_script.display()
+            );
+        }
+        SlurmOutcome::Submitted(sub) => {
+            println!(
+                "submitted array {} ({} tasks) and reducer {} (afterany:{}); logs in {}",
+                sub.array_job_id,
+                sub.job_indices.len(),
+                sub.reducer_job_id,
+                sub.array_job_id,
+                sandpile::slurm::logs_dir(&std::path::absolute(&plan.output)?).display()
+            );
+            println!("array_job_id={}", sub.array_job_id);
+            println!("reducer_job_id={}", sub.reducer_job_id);
+        }
+    }
+    Ok(0)
+}
+
+fn analyze(
+    target: &Path,
+    output: Option<PathBuf>,
+    box_size: Option<f64>,
+    from: Option<String>,
+) -> anyhow::Result<u8> {
+    if target.is_dir() {
+        let summary = study::analyze_directory(target, box_size, from.as_deref())?;
+        println!("{}", study::analyze::describe_summary(&summary));
+        return Ok(0);
+    }
+    let plan = Plan::load(target, output.as_deref())?;
+    let results = study::analyze_study(&plan, box_size, |job, result| {
+        eprintln!("{} {}", job.id, study::analyze::describe_job_analysis(result));
+    });
+    let failed = results.iter().filter(|(_, r)| matches!(r, study::JobAnalysis::Failed(_))).count();
+    let done = results.iter().filter(|(_, r)| matches!(r, study::JobAnalysis::Done(_))).count();
+    println!("analysed {done} of {} jobs, {failed} failed", results.len());
+    Ok(u8::from(failed > 0))
 }

@@ -5,3 +5,4 @@ mod geometry;
 mod protocol;
 mod report;
 mod store;
+mod study;
