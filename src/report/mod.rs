@@ -10,9 +10,11 @@
 //!   → write_report  <output>/report.md              (reads the summary; names the figures)
 //! ```
 //!
-//! [`run`] does all three; the CLI maps `study reduce` to [`reduce`] + [`write_figures`],
-//! `study report` to [`read_summary`] + [`write_report`], and calls [`run`] at the end of
-//! `study run`.
+//! [`run`] does all three; [`run_plan`] does them for a planned study, building the job list
+//! from the jobs' `job.json` ([`job_records`]). The CLI maps `study reduce` to [`reduce`] +
+//! [`write_figures`], `study report` to [`read_summary`] + [`write_report`], and calls
+//! [`run_plan`] at the end of `study run`, also when some jobs failed or are unfinished (the
+//! reduction uses the jobs that are done and reports the others).
 //!
 //! # Ensemble statistics
 //!
@@ -38,6 +40,7 @@
 
 pub mod colour;
 pub mod figures;
+pub mod jobs;
 pub mod reduce;
 #[allow(clippy::module_inception)]
 pub mod report;
@@ -52,6 +55,7 @@ use crate::protocol::params::ProtocolKind;
 use crate::store::StoreError;
 
 pub use figures::{figure_plan, write_figures, Figure, FigureKind};
+pub use jobs::job_records;
 pub use reduce::{read_fields, reduce, FieldRow, FIELDS_FILE, PROFILES_FILE, REDUCED_DIR};
 pub use report::{write_report, REPORT_FILE};
 pub use summary::{read_summary, ReduceSummary, SUMMARY_FILE};
@@ -269,10 +273,16 @@ pub struct ReportOutcome {
     pub report: PathBuf,
 }
 
-/// Reduces, draws every figure and writes the report: the call at the end of `study run`.
+/// Reduces, draws every figure and writes the report.
 pub fn run(output_dir: &Path, jobs: &[JobRecord]) -> Result<ReportOutcome> {
     let summary = reduce(output_dir, jobs)?;
     let figures = write_figures(output_dir, jobs, &summary)?;
     let report = write_report(output_dir, &summary)?;
     Ok(ReportOutcome { summary, figures, report })
+}
+
+/// [`run`] on a planned study's output directory, with the jobs' `job.json` records: the call
+/// at the end of `study run` and of `study reduce`.
+pub fn run_plan(plan: &crate::study::Plan) -> Result<ReportOutcome> {
+    run(&plan.output, &job_records(plan))
 }

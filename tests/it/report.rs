@@ -815,3 +815,41 @@ fn report_real_small_piles_end_to_end() {
     let md = fs::read_to_string(&outcome.report).unwrap();
     assert!(md.contains("| angle of repose (point source)"));
 }
+
+/// `studies/quick.json` end to end through the library, as `study run` does it: run the study,
+/// build the job list from `job.json`, reduce, draw, report. Slow (minutes on 2 cores), so
+/// ignored by default: `cargo test --release --test it report_quick -- --ignored`; set
+/// SANDPILE_KEEP_FIGURES=DIR to keep the output there.
+#[test]
+#[ignore]
+fn report_quick_study_end_to_end() {
+    use sandpile::study::{run_study, Plan, ProgressMode, RunOptions};
+
+    let tmp = tempfile::tempdir().unwrap();
+    let out = std::env::var_os("SANDPILE_KEEP_FIGURES")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| tmp.path().join("out"));
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("studies/quick.json");
+    let plan = Plan::load(&manifest, Some(&out)).unwrap();
+    let opts = RunOptions { progress: ProgressMode::Quiet, ..RunOptions::default() };
+    let cancel = std::sync::atomic::AtomicBool::new(false);
+    run_study(&plan, &opts, &cancel).unwrap();
+
+    let jobs = report::job_records(&plan);
+    assert_eq!(jobs.len(), plan.jobs.len());
+    assert!(jobs.iter().all(|j| j.done), "{jobs:#?}");
+    let outcome = report::run_plan(&plan).unwrap();
+    assert_eq!(outcome.summary.jobs.used, plan.jobs.len());
+    assert_eq!(outcome.figures.len(), 10);
+    let md = fs::read_to_string(&outcome.report).unwrap();
+    for f in &outcome.figures {
+        let bytes = fs::read(out.join(&f.file)).unwrap();
+        assert_eq!(png_size(&bytes), (f.width, f.height), "{}", f.file);
+        assert!(md.contains(&format!("]({})", f.file)), "report lacks {}", f.file);
+    }
+    // Every group has all four methods and both states.
+    for g in &outcome.summary.groups {
+        assert_eq!(g.states.len(), 2, "{}", g.group);
+        assert_eq!(g.strains[0].dip_uyy.len(), 4, "{}", g.group);
+    }
+}
