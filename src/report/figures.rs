@@ -9,9 +9,8 @@
 //! | `pile_<group>.png` | one pile to scale, particles coloured by pressure, force chains | — |
 //! | `mu_eff_<group>.png` | distribution of contact mobilisation μ_eff per state | §3 |
 //!
-//! Only eligible boxes (resting on at least `min_replicas` replicas, see [`super::summary`])
-//! are drawn in the profiles and colour maps; colour maps also leave out boxes whose mean solid
-//! fraction is below [`MIN_SOLID_FRACTION`] (boxes cut by the free surface).
+//! Only eligible boxes (enough replicas and a full enough box, see [`super::summary`]) are
+//! drawn in the profiles and colour maps.
 
 use std::error::Error;
 use std::path::Path;
@@ -23,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use super::colour::{ColourMap, ColourScale};
 use super::reduce::{fields_path, read_fields, FieldRow};
-use super::summary::{GroupSummary, ReduceSummary};
+use super::summary::{Eligibility, GroupSummary, ReduceSummary};
 use super::{create_dir, Component, FieldMethod, JobRecord, ReportError, Result, FIGURES_DIR};
 use crate::analysis::particle_stress;
 use crate::store::{read_state, write_atomic};
@@ -37,8 +36,6 @@ pub const PILE_SIZE: (u32, u32) = (1800, 1000);
 /// Pixel size of a μ_eff histogram figure.
 pub const MU_EFF_SIZE: (u32, u32) = (1200, 800);
 
-/// Colour maps leave out boxes whose mean solid fraction is below this.
-pub const MIN_SOLID_FRACTION: f64 = 0.2;
 /// Bins of the μ_eff histograms.
 pub const MU_EFF_BINS: usize = 40;
 /// Pile picture: the widest force-chain line, in mean particle diameters.
@@ -331,6 +328,12 @@ fn method_colour(m: FieldMethod) -> RGBColor {
 // ------------------------------------------------------------------------------------------
 // Strain profiles (Figs. 6, 7)
 
+/// The summary's eligibility rule for group `g`, on the reduced rows.
+fn eligibility(g: &GroupSummary, rows: &[FieldRow]) -> Eligibility {
+    let mine: Vec<&FieldRow> = rows.iter().filter(|r| r.group == g.group).collect();
+    Eligibility::new(g.min_replicas, g.min_solid_fraction, &mine)
+}
+
 /// Orientation of a strain increment's profiles: the sign of Cundall's dip measure (or of the
 /// first method that has one), −1 (the paper's −u_yy) when none has.
 fn strain_sign(g: &GroupSummary, from: &str, to: &str) -> i32 {
@@ -386,6 +389,7 @@ fn strain_profile(
     to: &str,
 ) -> Result<Vec<u8>> {
     let sign = f64::from(strain_sign(g, from, to));
+    let eligible = eligibility(g, rows);
     // (ix, x, sign·mean, sem) of each method, eligible boxes only.
     let series: Vec<(FieldMethod, Vec<ProfilePoint>)> = FieldMethod::STRAINS
         .into_iter()
@@ -399,8 +403,7 @@ fn strain_profile(
                         && r.to_state.as_deref() == Some(to)
                         && r.component == Component::Uyy
                         && r.iy == 0
-                        && r.n >= g.min_replicas
-                        && r.mean.is_finite()
+                        && eligible.ok(r)
                 })
                 .map(|r| ProfilePoint {
                     ix: r.ix,
@@ -561,6 +564,7 @@ fn colour_bar(area: &Area<'_>, scale: &ColourScale, desc: &str) -> DrawResult {
 }
 
 fn stress_maps(fig: &Figure, g: &GroupSummary, rows: &[FieldRow], state: &str) -> Result<Vec<u8>> {
+    let eligible = eligibility(g, rows);
     let of = |c: Component| -> Vec<&FieldRow> {
         rows.iter()
             .filter(|r| {
@@ -568,14 +572,9 @@ fn stress_maps(fig: &Figure, g: &GroupSummary, rows: &[FieldRow], state: &str) -
                     && r.method == FieldMethod::Stress
                     && r.from_state == state
                     && r.component == c
-                    && r.n >= g.min_replicas
-                    && r.mean.is_finite()
+                    && eligible.ok(r)
             })
             .collect()
-    };
-    let solid = of(Component::SolidFraction);
-    let shown = |r: &FieldRow| {
-        solid.iter().any(|s| s.ix == r.ix && s.iy == r.iy && s.mean >= MIN_SOLID_FRACTION)
     };
     let panels: Vec<(&str, ColourMap, Vec<&FieldRow>)> = [
         ("−σ_xx", ColourMap::Sequential, Component::Sxx),
@@ -583,7 +582,7 @@ fn stress_maps(fig: &Figure, g: &GroupSummary, rows: &[FieldRow], state: &str) -
         ("−σ_xy", ColourMap::Diverging, Component::Sxy),
     ]
     .into_iter()
-    .map(|(name, map, c)| (name, map, of(c).into_iter().filter(|r| shown(r)).collect()))
+    .map(|(name, map, c)| (name, map, of(c)))
     .collect();
     let all: Vec<&FieldRow> = panels.iter().flat_map(|p| p.2.iter().copied()).collect();
     let stride = stride_of(&all);

@@ -393,11 +393,13 @@ fn group_section(
     let _ = writeln!(md, "## Group `{}` ({})\n", g.group, protocol_name(g.protocol));
     let _ = writeln!(
         md,
-        "{} of {} jobs used (eligible boxes rest on at least {} replica{}).",
+        "{} of {} jobs used (eligible boxes rest on at least {} replica{} and have a mean solid \
+         fraction of at least {}).",
         g.jobs.used,
         g.jobs.listed,
         g.min_replicas,
-        if g.min_replicas == 1 { "" } else { "s" }
+        if g.min_replicas == 1 { "" } else { "s" },
+        g.min_solid_fraction
     );
     for p in &g.failed_jobs {
         let _ = writeln!(md, "- failed: `{}`: {}", p.job_id, p.reason);
@@ -496,8 +498,12 @@ fn notes(md: &mut String) {
          or axis says which. The paper plots −u_yy; a dip concerns the magnitude either way.",
         "Ensemble mean of a box: over the replicas with a finite value there (a flagged strain \
          box has no value and does not count); s.e.m. = sd/√n with the sample sd, undefined for n < 2. \
-         Eligible boxes rest on at least ⌈N/2⌉ of the N used replicas; maxima, dips and method \
-         comparisons use eligible boxes only.",
+         Eligible boxes rest on at least ⌈N/2⌉ of the N used replicas and have at least the \
+         minimum mean solid fraction named in each group section, in the state that defines the \
+         box (the state itself for stress, the start state of a strain increment); this leaves \
+         out the noisy boxes at the toe and the free surface. Maxima, dips, method comparisons \
+         and the figures use \
+         eligible boxes only.",
         "Dip ratio R = c/M on the oriented bottom-row profile of u_yy or σ_yy: c at the centre box \
          (x = 0), M the largest eligible value. δR = √(s_c² + R² s_M²)/|M| from the standard \
          errors of the two boxes (independent); R = 1 exactly when the maximum is the centre. A \
@@ -550,6 +556,7 @@ mod tests {
             unfinished_jobs: vec![],
             unreadable_jobs: vec![],
             min_replicas: 1,
+            min_solid_fraction: 0.3,
             states,
             strains: vec![],
         }

@@ -3,10 +3,12 @@
 //!
 //! # Eligible boxes
 //!
-//! Boxes near the toe of a pile are present in only some replicas and are noisy. Maxima, dips
-//! and method comparisons use only the **eligible** boxes: those whose ensemble mean rests on at
-//! least `min_replicas` = max(1, ⌈N/2⌉) replicas, N the number of jobs of the group that were
-//! used.
+//! Boxes near the toe and the free surface of a pile are present in only some replicas, hold
+//! few particles and are noisy. Maxima, dips and method comparisons use only the **eligible**
+//! boxes: those whose ensemble mean rests on at least `min_replicas` = max(1, ⌈N/2⌉) replicas
+//! (N the number of jobs of the group that were used) **and** whose mean solid fraction in the
+//! state that defines the box (the state itself for stress, the start state of a strain
+//! increment) is at least [`MIN_SOLID_FRACTION`]. The figures draw the same boxes.
 //!
 //! # Dip measure
 //!
@@ -43,6 +45,7 @@
 //! max_rel = max_x |u_yy^m − u_yy^Cundall|  /  max_x |u_yy^Cundall|.
 //! ```
 
+use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
@@ -54,6 +57,46 @@ use crate::store::write_atomic;
 
 /// File name of the summary in `<output>/reduced/`.
 pub const SUMMARY_FILE: &str = "summary.json";
+
+/// Smallest mean solid fraction of an eligible box (a box at least this full of grains).
+pub const MIN_SOLID_FRACTION: f64 = 0.3;
+
+/// Which boxes of a group are eligible (module documentation).
+#[derive(Debug, Clone)]
+pub struct Eligibility {
+    pub min_replicas: u32,
+    pub min_solid_fraction: f64,
+    /// Mean solid fraction per (state, ix, iy); `None` skips the solid-fraction test.
+    solid: Option<BTreeMap<(String, i32, i32), f64>>,
+}
+
+impl Eligibility {
+    /// For a group: its thresholds and its reduced rows (any order).
+    pub fn new(min_replicas: u32, min_solid_fraction: f64, rows: &[&FieldRow]) -> Self {
+        let solid = rows
+            .iter()
+            .filter(|r| r.method == FieldMethod::Stress && r.component == Component::SolidFraction)
+            .map(|r| ((r.from_state.clone(), r.ix, r.iy), r.mean))
+            .collect();
+        Eligibility { min_replicas, min_solid_fraction, solid: Some(solid) }
+    }
+
+    /// Only the replica threshold (tests, tables without solid fractions).
+    pub fn replicas_only(min_replicas: u32) -> Self {
+        Eligibility { min_replicas, min_solid_fraction: 0.0, solid: None }
+    }
+
+    /// True when `r` is eligible: enough replicas, a finite mean, a full enough box.
+    pub fn ok(&self, r: &FieldRow) -> bool {
+        r.n >= self.min_replicas
+            && r.mean.is_finite()
+            && self.solid.as_ref().is_none_or(|solid| {
+                solid
+                    .get(&(r.from_state.clone(), r.ix, r.iy))
+                    .is_some_and(|&f| f >= self.min_solid_fraction)
+            })
+    }
+}
 
 /// The whole summary.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -204,6 +247,8 @@ pub struct GroupSummary {
     pub unreadable_jobs: Vec<JobProblem>,
     /// Fewest replicas an eligible box rests on.
     pub min_replicas: u32,
+    /// Smallest mean solid fraction of an eligible box.
+    pub min_solid_fraction: f64,
     /// "pre" first, then by name.
     pub states: Vec<StateSummary>,
     pub strains: Vec<StrainSummary>,
@@ -279,6 +324,7 @@ pub(crate) fn summarise(
 
         let min_replicas = (used.len() as u32).div_ceil(2).max(1);
         let rows: Vec<&FieldRow> = rows.iter().filter(|r| r.group == name).collect();
+        let eligible = Eligibility::new(min_replicas, MIN_SOLID_FRACTION, &rows);
         groups.push(GroupSummary {
             group: name.to_owned(),
             protocol,
@@ -288,8 +334,9 @@ pub(crate) fn summarise(
             unfinished_jobs: unfinished,
             unreadable_jobs: unreadable,
             min_replicas,
-            states: state_summaries(&used, &rows, min_replicas),
-            strains: strain_summaries(&rows, min_replicas),
+            min_solid_fraction: eligible.min_solid_fraction,
+            states: state_summaries(&used, &rows, &eligible),
+            strains: strain_summaries(&rows, &eligible),
         });
     }
     Ok(ReduceSummary { format: REDUCED_FORMAT, jobs: total, groups })
@@ -300,7 +347,11 @@ fn state_order(a: &str, b: &str) -> std::cmp::Ordering {
     (a != "pre", a).cmp(&(b != "pre", b))
 }
 
-fn state_summaries(used: &[&JobRecord], rows: &[&FieldRow], min: u32) -> Vec<StateSummary> {
+fn state_summaries(
+    used: &[&JobRecord],
+    rows: &[&FieldRow],
+    min: &Eligibility,
+) -> Vec<StateSummary> {
     let mut names: Vec<&str> = rows
         .iter()
         .filter(|r| r.method == FieldMethod::Stress)
@@ -331,7 +382,7 @@ fn state_summaries(used: &[&JobRecord], rows: &[&FieldRow], min: u32) -> Vec<Sta
             let peak = |rows: &[&FieldRow], f: fn(f64) -> f64| {
                 finite(
                     rows.iter()
-                        .filter(|r| r.n >= min && r.mean.is_finite())
+                        .filter(|r| min.ok(r))
                         .map(|r| f(r.mean))
                         .fold(f64::NEG_INFINITY, f64::max),
                 )
@@ -354,7 +405,7 @@ fn state_summaries(used: &[&JobRecord], rows: &[&FieldRow], min: u32) -> Vec<Sta
         .collect()
 }
 
-fn strain_summaries(rows: &[&FieldRow], min: u32) -> Vec<StrainSummary> {
+fn strain_summaries(rows: &[&FieldRow], min: &Eligibility) -> Vec<StrainSummary> {
     let mut pairs: Vec<(&str, &str)> = rows
         .iter()
         .filter_map(|r| r.to_state.as_deref().map(|to| (r.from_state.as_str(), to)))
@@ -398,9 +449,8 @@ fn strain_summaries(rows: &[&FieldRow], min: u32) -> Vec<StrainSummary> {
 
 /// The dip measure of a bottom-row profile (rows of one quantity with iy = 0), oriented so that
 /// it is positive on balance (module documentation).
-pub(crate) fn dip(rows: &[&FieldRow], min: u32) -> Dip {
-    let eligible: Vec<&FieldRow> =
-        rows.iter().filter(|r| r.n >= min && r.mean.is_finite()).copied().collect();
+pub(crate) fn dip(rows: &[&FieldRow], min: &Eligibility) -> Dip {
+    let eligible: Vec<&FieldRow> = rows.iter().filter(|r| min.ok(r)).copied().collect();
     if eligible.is_empty() {
         return Dip::default();
     }
@@ -443,9 +493,9 @@ fn agreement(
     m: FieldMethod,
     rows: &[&FieldRow],
     cundall: &[&FieldRow],
-    min: u32,
+    min: &Eligibility,
 ) -> MethodAgreement {
-    let ok = |r: &FieldRow| r.n >= min && r.mean.is_finite();
+    let ok = |r: &FieldRow| min.ok(r);
     let pairs: Vec<(f64, f64)> = rows
         .iter()
         .filter(|r| ok(r))
@@ -524,7 +574,7 @@ mod tests {
         // u_yy > 0 (gravity reduced): the profile is u_yy itself, with a dip at the centre.
         let rows = [row(-1, 2.0, 0.1, 3), row(0, 1.0, 0.1, 3), row(1, 1.8, 0.1, 3)];
         let refs: Vec<&FieldRow> = rows.iter().collect();
-        let d = dip(&refs, 2);
+        let d = dip(&refs, &Eligibility::replicas_only(2));
         assert_eq!(d.sign, 1);
         assert_eq!((d.centre, d.max, d.x_max), (Some(1.0), Some(2.0), Some(-1.0)));
         assert_eq!(d.ratio, Some(0.5));
@@ -535,7 +585,7 @@ mod tests {
         let neg: Vec<FieldRow> =
             rows.iter().map(|r| FieldRow { mean: -r.mean, ..r.clone() }).collect();
         let refs: Vec<&FieldRow> = neg.iter().collect();
-        let e = dip(&refs, 2);
+        let e = dip(&refs, &Eligibility::replicas_only(2));
         assert_eq!(e.sign, -1);
         assert_eq!((e.ratio, e.ratio_sem, e.dip), (d.ratio, d.ratio_sem, d.dip));
     }
@@ -545,15 +595,33 @@ mod tests {
         // The box at ix = 1 rests on one replica only: not eligible with min = 2.
         let rows = [row(-1, 1.5, 0.1, 2), row(0, 1.0, f64::NAN, 2), row(1, 9.0, 0.1, 1)];
         let refs: Vec<&FieldRow> = rows.iter().collect();
-        let d = dip(&refs, 2);
+        let d = dip(&refs, &Eligibility::replicas_only(2));
         assert_eq!(d.x_max, Some(-1.0));
         assert_eq!(d.ratio_sem, None);
         assert_eq!(d.dip, None, "no error estimate, no verdict");
         // No centre box.
         let refs: Vec<&FieldRow> = rows[..1].iter().collect();
-        let d = dip(&refs, 2);
+        let d = dip(&refs, &Eligibility::replicas_only(2));
         assert_eq!((d.centre, d.ratio, d.sign), (None, None, 1));
-        assert_eq!(dip(&[], 1), Dip::default());
+        assert_eq!(dip(&[], &Eligibility::replicas_only(1)), Dip::default());
+    }
+
+    #[test]
+    fn eligibility_needs_a_full_enough_box_of_the_start_state() {
+        let sf = |ix, mean| FieldRow {
+            method: FieldMethod::Stress,
+            to_state: None,
+            component: Component::SolidFraction,
+            ..row(ix, mean, 0.0, 2)
+        };
+        let rows = [sf(0, 0.8), sf(1, 0.1)];
+        let refs: Vec<&FieldRow> = rows.iter().collect();
+        let e = Eligibility::new(2, 0.3, &refs);
+        assert!(e.ok(&row(0, 1.0, 0.1, 2)));
+        assert!(!e.ok(&row(1, 1.0, 0.1, 2)), "nearly empty box");
+        assert!(!e.ok(&row(2, 1.0, 0.1, 2)), "no stress box");
+        assert!(!e.ok(&row(0, 1.0, 0.1, 1)), "too few replicas");
+        assert!(!e.ok(&row(0, f64::NAN, 0.1, 2)));
     }
 
     #[test]
@@ -562,7 +630,7 @@ mod tests {
         let m: Vec<FieldRow> =
             c.iter().map(|r| FieldRow { mean: 1.1 * r.mean, ..r.clone() }).collect();
         let (c, m): (Vec<&FieldRow>, Vec<&FieldRow>) = (c.iter().collect(), m.iter().collect());
-        let a = agreement(FieldMethod::Liao, &m, &c, 2);
+        let a = agreement(FieldMethod::Liao, &m, &c, &Eligibility::replicas_only(2));
         assert_eq!(a.boxes, 2, "box 2 rests on one replica");
         assert!((a.rel_rms.unwrap() - 0.1).abs() < 1e-12);
         assert!((a.max_rel.unwrap() - 0.1).abs() < 1e-12);
