@@ -3,5 +3,6 @@ mod analysis;
 mod engine;
 mod geometry;
 mod protocol;
+mod report;
 mod store;
 mod study;
