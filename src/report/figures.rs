@@ -470,6 +470,16 @@ fn strain_profile(
         for (m, pts) in &series {
             let colour = method_colour(*m);
             let style = colour.stroke_width(3);
+            if pts.is_empty() {
+                // Say so in the legend rather than leave the method out silently.
+                chart
+                    .draw_series(std::iter::empty::<PathElement<(f64, f64)>>())?
+                    .label(format!("{} (no eligible box)", m.label()))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], colour.mix(0.4).stroke_width(1))
+                    });
+                continue;
+            }
             let mut first = true;
             for run in runs(pts) {
                 let line = chart.draw_series(std::iter::once(PathElement::new(
