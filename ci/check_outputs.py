@@ -185,6 +185,40 @@ def check_analysis(job_dir, job):
     check_provenance(spath, job)
 
 
+PROFILE_COLUMNS = {
+    "group": pl.String,
+    "from_state": pl.String,
+    "to_state": pl.String,
+    "method": pl.String,
+    "component": pl.String,
+    "ix": pl.Int32,
+    "x": pl.Float64,
+    "mean": pl.Float64,
+    "sem": pl.Float64,
+    "n": pl.UInt32,
+}
+
+
+def check_reduced(output):
+    """The study-level tables (issue 6): polars and pandas open them with the documented columns."""
+    reduced = output / "reduced"
+    for name, expected in [("profiles.parquet", PROFILE_COLUMNS), ("fields.parquet", PROFILE_COLUMNS)]:
+        path = reduced / name
+        if not check(path.exists(), f"{path}: missing"):
+            continue
+        df = pl.read_parquet(path)
+        check(df.height > 0, f"{path}: no rows")
+        check_columns(path, df, expected)
+        pdf = pd.read_parquet(path)
+        check(len(pdf) == df.height, f"{path}: pandas reads {len(pdf)} rows, polars {df.height}")
+        if name == "profiles.parquet":
+            methods = set(df["method"].unique().to_list())
+            check({"cambou", "cundall", "liao", "derivative", "stress"} <= methods, f"{path}: methods {methods}")
+    check((reduced / "summary.json").exists(), f"{reduced}/summary.json: missing")
+    check((output / "report.md").exists(), f"{output}/report.md: missing")
+    check(any((output / "figures").glob("*.png")), f"{output}/figures: no PNG")
+
+
 def main(output):
     study = json.loads((output / "study.json").read_text())
     jobs = study["jobs"]
@@ -208,6 +242,7 @@ def main(output):
     for name, rows in totals.items():
         scanned = pl.scan_parquet(str(output / "jobs" / "*" / name / "particles.parquet")).select(pl.len()).collect().item()
         check(scanned == rows, f"scan of jobs/*/{name}/particles.parquet: {scanned} rows, expected {rows}")
+    check_reduced(output)
     if failures:
         print(f"{len(failures)} check(s) failed:")
         for f in failures:

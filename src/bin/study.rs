@@ -209,6 +209,10 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
             let cancel = study::cancel_on_signals()?;
             let summary = study::run_study(&plan, &opts, &cancel)?;
             eprintln!("{}", study::run::describe_summary(&summary, &manifest));
+            // Once every job of the study is done, reduce it (tables, figures, report).
+            if summary.exit_code() == 0 && study::reduce::check_outcomes(&plan).is_empty() {
+                eprintln!("{}", study::reduce::reduce_results(&plan)?);
+            }
             Ok(summary.exit_code())
         }
         Command::Status { manifest, output } => {

@@ -68,22 +68,25 @@ pub fn check_outcomes(plan: &Plan) -> Vec<NotDone> {
     out
 }
 
-/// The study-level reduction over the done jobs of `plan`: the hook that [`crate::report`]
-/// fills. Until it does, there is nothing to compute beyond the per-job analysis every job
-/// already stored, and this says so.
-// HOOK(report): replace the body with the call into `crate::report` (e.g.
-// `crate::report::reduce_study(plan)`), returning a one-line description of what it wrote.
+/// The study-level reduction over the done jobs of `plan`: ensemble tables, figures and the
+/// report (`crate::report`); returns a one-line description of what it wrote.
 pub fn reduce_results(plan: &Plan) -> anyhow::Result<String> {
+    let outcome = crate::report::run_plan(plan)?;
     Ok(format!(
-        "every job's analysis is in {}/jobs/<id>/analysis/ (study-level report not built yet)",
-        plan.output.display()
+        "wrote {}/reduced/ (fields, profiles, summary), {} figures and {}",
+        plan.output.display(),
+        outcome.figures.len(),
+        outcome.report.display()
     ))
 }
 
 /// `study reduce`: checks the outcomes, and reduces the results if every job is done.
 pub fn reduce_study(plan: &Plan) -> anyhow::Result<ReduceReport> {
     let not_done = check_outcomes(plan);
-    let results = if not_done.is_empty() { Some(reduce_results(plan)?) } else { None };
+    // Reduce over the jobs that are done, even when some are not (the report says how many
+    // are missing); the exit status still says whether the study is complete.
+    let any_done = not_done.len() < plan.jobs.len();
+    let results = if any_done { Some(reduce_results(plan)?) } else { None };
     Ok(ReduceReport { name: plan.name().to_owned(), jobs: plan.jobs.len(), not_done, results })
 }
 
