@@ -216,7 +216,17 @@ def check_reduced(output):
             check({"cambou", "cundall", "liao", "derivative", "stress"} <= methods, f"{path}: methods {methods}")
     check((reduced / "summary.json").exists(), f"{reduced}/summary.json: missing")
     check((output / "report.md").exists(), f"{output}/report.md: missing")
-    check(any((output / "figures").glob("*.png")), f"{output}/figures: no PNG")
+    # Every figure is a non-empty PNG of its kind's pixel size (IHDR width and height).
+    sizes = {"strain_uyy_": (1200, 800), "stress_": (1400, 1500), "pile_": (1800, 1000), "mu_eff_": (1200, 800)}
+    figures = sorted((output / "figures").glob("*.png"))
+    check(len(figures) > 0, f"{output}/figures: no PNG")
+    for path in figures:
+        head = path.read_bytes()[:24]
+        check(head[:8] == b"\x89PNG\r\n\x1a\n", f"{path}: not a PNG")
+        width, height = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+        kind = next((k for k in sizes if path.name.startswith(k)), None)
+        if check(kind is not None, f"{path}: unknown figure kind"):
+            check((width, height) == sizes[kind], f"{path}: {width}x{height}, expected {sizes[kind]}")
 
 
 def main(output):
