@@ -378,16 +378,43 @@ impl Simulation {
         let inv_dt = 1.0 / self.state.gear_dt;
         s.world.resize(p.local_vertices.len(), Vec2::zeros());
         s.velocity.resize(p.len(), [0.0; 3]);
-        for k in 0..p.len() {
-            let q = p.gear[0][k];
-            let v = p.gear[1][k];
-            s.velocity[k] = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
-            let (sin, cos) = q[2].sin_cos();
-            let (a, b) = (p.vertex_offsets[k] as usize, p.vertex_offsets[k + 1] as usize);
-            for (w, l) in s.world[a..b].iter_mut().zip(&p.local_vertices[a..b]) {
-                *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
+        // Each particle writes only its own velocity and vertices: any split gives the same bits.
+        let place = |k0: usize, world: &mut [Vec2], velocity: &mut [Coords]| {
+            let base = p.vertex_offsets[k0] as usize;
+            for (dk, vel) in velocity.iter_mut().enumerate() {
+                let k = k0 + dk;
+                let q = p.gear[0][k];
+                let v = p.gear[1][k];
+                *vel = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
+                let (sin, cos) = q[2].sin_cos();
+                let (a, b) = (p.vertex_offsets[k] as usize, p.vertex_offsets[k + 1] as usize);
+                for (w, l) in world[a - base..b - base].iter_mut().zip(&p.local_vertices[a..b]) {
+                    *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
+                }
             }
+        };
+        if self.pool.is_none() {
+            place(0, &mut s.world, &mut s.velocity);
+            return;
         }
+        // Split the vertex and velocity arrays at particle-chunk boundaries.
+        let n = p.len();
+        let chunk = chunk_len(n, self.threads);
+        let mut pieces = Vec::with_capacity(n / chunk + 1);
+        let (mut world, mut velocity) = (&mut s.world[..], &mut s.velocity[..]);
+        let mut k0 = 0;
+        while k0 < n {
+            let k1 = (k0 + chunk).min(n);
+            let vertices = (p.vertex_offsets[k1] - p.vertex_offsets[k0]) as usize;
+            let (w, w_rest) = std::mem::take(&mut world).split_at_mut(vertices);
+            let (v, v_rest) = std::mem::take(&mut velocity).split_at_mut(k1 - k0);
+            pieces.push((k0, w, v));
+            (world, velocity) = (w_rest, v_rest);
+            k0 = k1;
+        }
+        Self::run_parallel(&self.pool, || {
+            pieces.into_par_iter().for_each(|(k0, w, v)| place(k0, w, v));
+        });
     }
 
     fn check_positions(&self) -> Result<(), EngineError> {
@@ -557,22 +584,44 @@ impl Simulation {
         let velocity = &self.scratch.velocity;
         let (inv_mass, inv_inertia, fixed) = (&p.inv_mass, &p.inv_inertia, &p.fixed);
         let [r0, r1, r2, r3, r4, r5] = &mut p.gear;
-        for k in 0..fixed.len() {
-            if fixed[k] {
-                continue;
-            }
-            let (f, v) = (load[k], velocity[k]);
-            let accel = [
-                f[0] * inv_mass[k] - drag * v[0],
-                f[1] * inv_mass[k] - g - drag * v[1],
-                f[2] * inv_inertia[k] - drag * v[2],
-            ];
-            gear::correct(
-                [&mut r0[k], &mut r1[k], &mut r2[k], &mut r3[k], &mut r4[k], &mut r5[k]],
-                accel,
-                half_dt2,
-            );
-        }
+        let chunk = chunk_len(fixed.len(), self.threads);
+        // Elementwise per particle: any split gives the same bits.
+        Self::run_parallel(&self.pool, || {
+            r0.par_chunks_mut(chunk)
+                .zip(r1.par_chunks_mut(chunk))
+                .zip(r2.par_chunks_mut(chunk))
+                .zip(r3.par_chunks_mut(chunk))
+                .zip(r4.par_chunks_mut(chunk))
+                .zip(r5.par_chunks_mut(chunk))
+                .enumerate()
+                .for_each(|(c, (((((a, b), cc), d), e), f))| {
+                    let k0 = c * chunk;
+                    for dk in 0..a.len() {
+                        let k = k0 + dk;
+                        if fixed[k] {
+                            continue;
+                        }
+                        let (force, v) = (load[k], velocity[k]);
+                        let accel = [
+                            force[0] * inv_mass[k] - drag * v[0],
+                            force[1] * inv_mass[k] - g - drag * v[1],
+                            force[2] * inv_inertia[k] - drag * v[2],
+                        ];
+                        gear::correct(
+                            [
+                                &mut a[dk],
+                                &mut b[dk],
+                                &mut cc[dk],
+                                &mut d[dk],
+                                &mut e[dk],
+                                &mut f[dk],
+                            ],
+                            accel,
+                            half_dt2,
+                        );
+                    }
+                });
+        });
     }
 
     /// Total kinetic energy of the movable particles, J/m.
