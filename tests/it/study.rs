@@ -437,7 +437,9 @@ fn quiet(abort_at_step: Option<u64>) -> RunOptions {
     }
 }
 
-/// The files of a study output that hold results: every Parquet file, by relative path.
+/// The files of a study output that hold the jobs' results: every Parquet file but those of
+/// `reduced/`, by relative path (the study-level `reduced/` tables are written only by the binary's
+/// `study run`, after the jobs, and are compared separately where needed).
 fn parquet_files(output: &Path) -> BTreeMap<String, Vec<u8>> {
     fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<String, Vec<u8>>) {
         for entry in std::fs::read_dir(dir).unwrap() {
@@ -452,6 +454,7 @@ fn parquet_files(output: &Path) -> BTreeMap<String, Vec<u8>> {
     }
     let mut out = BTreeMap::new();
     walk(output, output, &mut out);
+    out.retain(|name, _| !name.starts_with("reduced/"));
     out
 }
 
