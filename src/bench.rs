@@ -60,7 +60,6 @@ pub struct StageFractions {
     pub predict: f64,
     pub broad_phase: f64,
     pub narrow_phase: f64,
-    pub accumulate: f64,
     pub correct: f64,
 }
 
@@ -71,7 +70,6 @@ impl From<&StageTimes> for StageFractions {
             predict: t.predict.as_secs_f64() / total,
             broad_phase: t.broad_phase.as_secs_f64() / total,
             narrow_phase: t.narrow_phase.as_secs_f64() / total,
-            accumulate: t.accumulate.as_secs_f64() / total,
             correct: t.correct.as_secs_f64() / total,
         }
     }

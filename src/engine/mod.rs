@@ -8,9 +8,12 @@
 //!    caught;
 //! 4. **narrow phase + contact law** — overlap polygon and forces for every candidate pair, in
 //!    parallel, each pair writing only its own slots (history and result);
-//! 5. **accumulate** — forces and torques summed per particle in pair order (fixed order ⇒ the
-//!    same bits for any thread count), plus gravity;
-//! 6. **correct** — Gear corrector with the accelerations at the predicted state.
+//! 5. **correct** — per particle, forces and torques gathered from its pairs in pair order
+//!    (fixed order ⇒ the same bits for any thread count), plus gravity, then the Gear
+//!    corrector with those accelerations at the predicted state.
+//!
+//! Every per-particle and per-pair loop is cut into pieces of rows that write only their own
+//! slots; with one thread there is a single piece run on the calling thread.
 //!
 //! Protocols (pouring, gravity ramps, rest detection) act between steps through
 //! [`Simulation`]'s methods; they are not special cases in here.
@@ -20,6 +23,7 @@ pub mod contact_law;
 pub mod floor;
 pub mod gear;
 
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
@@ -71,27 +75,39 @@ pub struct StageTimes {
     pub predict: Duration,
     pub broad_phase: Duration,
     pub narrow_phase: Duration,
-    pub accumulate: Duration,
+    /// Force gathering and the Gear corrector (one pass over the particles).
     pub correct: Duration,
 }
 
 impl StageTimes {
     /// Sum over stages.
     pub fn total(&self) -> Duration {
-        self.predict + self.broad_phase + self.narrow_phase + self.accumulate + self.correct
+        self.predict + self.broad_phase + self.narrow_phase + self.correct
     }
 }
 
-/// Per-pair outcome of the narrow phase (scratch). Only `status` is meaningful for pairs that
-/// are apart; the rest is what the step applied to a touching pair (also what snapshots report).
+/// What the narrow phase applied to a pair this step: read by the corrector's force gather,
+/// so kept small. The force fields are meaningful only when `status` is `Touching`.
 #[derive(Debug, Clone, Copy, Default)]
-struct PairOutcome {
+struct PairLoad {
     status: PairStatus,
-    force: ContactForce,
+    /// Force on j, N/m (−force on i).
+    force_on_j: Vec2,
+    /// Torques about the centres of i and j, N·m/m.
+    torque_i: f64,
+    torque_j: f64,
+}
+
+/// The rest of a touching pair's outcome, only read by snapshots (contact table).
+#[derive(Debug, Clone, Copy, Default)]
+struct PairRecord {
     point: Vec2,
     normal: Vec2,
     area: f64,
     char_length: f64,
+    fn_total: f64,
+    fn_elastic: f64,
+    ft: f64,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -117,13 +133,18 @@ struct Scratch {
     /// Per-pair history while the list is valid; `SimState::contacts` is written from it
     /// before the list changes and whenever the state is read.
     memory: Vec<PairMemory>,
-    outcome: Vec<PairOutcome>,
+    /// Per-pair results of the last narrow phase, parallel to the neighbour list.
+    applied: Vec<PairLoad>,
+    record: Vec<PairRecord>,
+    /// Pair ends per particle row (CSR, rebuilt with the list): row k's entries are
+    /// `ends[ends_start[k]..ends_start[k + 1]]`, each `2·pair + side` (side 1: k is j), in
+    /// increasing pair order.
+    ends_start: Vec<u32>,
+    ends: Vec<u32>,
     /// World-frame vertices, same offsets as the body-frame ones.
     world: Vec<Vec2>,
     /// Velocities (vx, vy, ω) at the predicted state.
     velocity: Vec<Coords>,
-    /// Accumulated forces and torques.
-    load: Vec<Coords>,
 }
 
 /// A running simulation: the state, the parameters and the scratch of the step.
@@ -132,7 +153,8 @@ pub struct Simulation {
     params: EngineParams,
     law: ContactLaw,
     scratch: Scratch,
-    pool: Option<rayon::ThreadPool>,
+    /// Worker threads of the force loop; `None` runs everything on the calling thread.
+    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
     threads: usize,
     /// True while `scratch.memory` is authoritative (not yet written to `state.contacts`).
     memory_live: bool,
@@ -148,6 +170,54 @@ fn chunk_len(len: usize, threads: usize) -> usize {
     (len / (4 * threads.max(1))).clamp(64, 4096)
 }
 
+/// Runs `body` on every piece: in parallel on `pool`, or in order on this thread without one
+/// (rayon's iterators would otherwise run on its global pool).
+fn for_each_piece<P: Send>(
+    pool: Option<&rayon::ThreadPool>,
+    pieces: Vec<P>,
+    body: impl Fn(P) + Sync + Send,
+) {
+    match pool {
+        Some(pool) => pool.install(|| pieces.into_par_iter().for_each(body)),
+        None => pieces.into_iter().for_each(body),
+    }
+}
+
+/// The six Gear arrays cut into pieces of `chunk` rows: (first row, the six row slices).
+fn gear_pieces(
+    gear: &mut [Vec<Coords>; GEAR_ORDER],
+    chunk: usize,
+) -> Vec<(usize, [&mut [Coords]; GEAR_ORDER])> {
+    let n = gear[0].len();
+    let mut rows = gear.each_mut().map(|r| r.chunks_mut(chunk));
+    (0..n.div_ceil(chunk))
+        .map(|c| (c * chunk, rows.each_mut().map(|r| r.next().expect("equal lengths"))))
+        .collect()
+}
+
+/// Force and torque on row `k` (N/m, N·m/m): its touching pairs summed in pair order, the
+/// same order (and so the same bits) as a serial loop over the pairs.
+#[inline]
+fn load_on(k: usize, ends_start: &[u32], ends: &[u32], applied: &[PairLoad]) -> Coords {
+    let mut load = [0.0; 3];
+    for &end in &ends[ends_start[k] as usize..ends_start[k + 1] as usize] {
+        let a = &applied[(end >> 1) as usize];
+        if a.status != PairStatus::Touching {
+            continue;
+        }
+        if end & 1 == 0 {
+            load[0] -= a.force_on_j.x;
+            load[1] -= a.force_on_j.y;
+            load[2] += a.torque_i;
+        } else {
+            load[0] += a.force_on_j.x;
+            load[1] += a.force_on_j.y;
+            load[2] += a.torque_j;
+        }
+    }
+    load
+}
+
 impl Simulation {
     /// A simulation of `state` with `threads` worker threads for the force loop (1 = serial).
     pub fn new(mut state: SimState, params: EngineParams, threads: usize) -> Self {
@@ -156,7 +226,8 @@ impl Simulation {
             state.gear_dt = dt;
         }
         let pool = (threads > 1).then(|| {
-            rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool")
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build();
+            std::sync::Arc::new(pool.expect("thread pool"))
         });
         Self {
             law: ContactLaw::new(&params.material, dt),
@@ -206,7 +277,7 @@ impl Simulation {
 
     /// Number of touching pairs found by the last step.
     pub fn touching_pairs(&self) -> usize {
-        self.scratch.outcome.iter().filter(|o| o.status == PairStatus::Touching).count()
+        self.scratch.applied.iter().filter(|a| a.status == PairStatus::Touching).count()
     }
 
     /// Number of candidate pairs in the current neighbour list.
@@ -311,22 +382,28 @@ impl Simulation {
 
     /// Advances the simulation by one time step.
     pub fn step(&mut self) -> Result<(), EngineError> {
+        // The whole step runs on a worker, so each stage's pieces are handed out without a
+        // round trip through the calling thread (nested `install`s run in place).
+        match self.pool.clone() {
+            Some(pool) => pool.install(|| self.step_stages()),
+            None => self.step_stages(),
+        }
+    }
+
+    fn step_stages(&mut self) -> Result<(), EngineError> {
         let dt = self.params.integrator.dt;
         debug_assert_eq!(dt, self.state.gear_dt);
         let clock = Instant::now();
         self.predict();
-        self.update_world_vertices();
         let after_predict = Instant::now();
         if self.scratch.list.needs_rebuild(&self.state.particles.gear[0]) {
             self.check_positions()?;
             self.rebuild_neighbours();
         }
         let after_broad = Instant::now();
-        self.evaluate_pairs();
+        let contained = self.evaluate_pairs();
         let after_narrow = Instant::now();
-        self.check_contained()?;
-        self.accumulate();
-        let after_accumulate = Instant::now();
+        self.check_contained(contained)?;
         self.correct();
         self.state.steps += 1;
         self.state.time = self.state.steps as f64 * dt;
@@ -335,85 +412,56 @@ impl Simulation {
         t.predict += after_predict - clock;
         t.broad_phase += after_broad - after_predict;
         t.narrow_phase += after_narrow - after_broad;
-        t.accumulate += after_accumulate - after_narrow;
-        t.correct += end - after_accumulate;
+        t.correct += end - after_narrow;
         Ok(())
     }
 
-    fn run_parallel<F: FnOnce() + Send>(pool: &Option<rayon::ThreadPool>, f: F) {
-        match pool {
-            Some(pool) => pool.install(f),
-            None => f(),
+    /// Rows per piece for a loop over `n` rows: one piece when running serially.
+    fn rows_per_piece(&self, n: usize) -> usize {
+        match self.pool {
+            Some(_) => chunk_len(n, self.threads),
+            None => n.max(1),
         }
     }
 
+    /// Gear predictor for every movable particle, then its predicted velocity and world-frame
+    /// vertices (one pass, so each row is still in cache).
     fn predict(&mut self) {
-        let p = &mut self.state.particles;
-        let [r0, r1, r2, r3, r4, r5] = &mut p.gear;
-        let fixed = &p.fixed;
-        let chunk = chunk_len(fixed.len(), self.threads);
-        Self::run_parallel(&self.pool, || {
-            r0.par_chunks_mut(chunk)
-                .zip(r1.par_chunks_mut(chunk))
-                .zip(r2.par_chunks_mut(chunk))
-                .zip(r3.par_chunks_mut(chunk))
-                .zip(r4.par_chunks_mut(chunk))
-                .zip(r5.par_chunks_mut(chunk))
-                .zip(fixed.par_chunks(chunk))
-                .for_each(|((((((a, b), c), d), e), f), fx)| {
-                    for k in 0..a.len() {
-                        if !fx[k] {
-                            gear::predict([
-                                &mut a[k], &mut b[k], &mut c[k], &mut d[k], &mut e[k], &mut f[k],
-                            ]);
-                        }
-                    }
-                });
-        });
-    }
-
-    fn update_world_vertices(&mut self) {
-        let p = &self.state.particles;
-        let s = &mut self.scratch;
+        let n = self.state.particles.len();
+        let chunk = self.rows_per_piece(n);
         let inv_dt = 1.0 / self.state.gear_dt;
-        s.world.resize(p.local_vertices.len(), Vec2::zeros());
-        s.velocity.resize(p.len(), [0.0; 3]);
-        // Each particle writes only its own velocity and vertices: any split gives the same bits.
-        let place = |k0: usize, world: &mut [Vec2], velocity: &mut [Coords]| {
-            let base = p.vertex_offsets[k0] as usize;
+        let p = &mut self.state.particles;
+        let (fixed, offsets, local) = (&p.fixed, &p.vertex_offsets, &p.local_vertices);
+        let s = &mut self.scratch;
+        s.world.resize(local.len(), Vec2::zeros());
+        s.velocity.resize(n, [0.0; 3]);
+        // Cut the vertex and velocity arrays where the Gear pieces start; each particle writes
+        // only its own rows, so any split gives the same bits.
+        let mut pieces = Vec::with_capacity(n.div_ceil(chunk));
+        let (mut world, mut velocity) = (&mut s.world[..], &mut s.velocity[..]);
+        for (k0, rows) in gear_pieces(&mut p.gear, chunk) {
+            let k1 = k0 + rows[0].len();
+            let vertices = (offsets[k1] - offsets[k0]) as usize;
+            let (w, w_rest) = std::mem::take(&mut world).split_at_mut(vertices);
+            let (v, v_rest) = std::mem::take(&mut velocity).split_at_mut(k1 - k0);
+            pieces.push((k0, rows, w, v));
+            (world, velocity) = (w_rest, v_rest);
+        }
+        for_each_piece(self.pool.as_deref(), pieces, |(k0, mut rows, world, velocity)| {
+            let base = offsets[k0] as usize;
             for (dk, vel) in velocity.iter_mut().enumerate() {
                 let k = k0 + dk;
-                let q = p.gear[0][k];
-                let v = p.gear[1][k];
+                if !fixed[k] {
+                    gear::predict(rows.each_mut().map(|r| &mut r[dk]));
+                }
+                let (q, v) = (rows[0][dk], rows[1][dk]);
                 *vel = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
                 let (sin, cos) = q[2].sin_cos();
-                let (a, b) = (p.vertex_offsets[k] as usize, p.vertex_offsets[k + 1] as usize);
-                for (w, l) in world[a - base..b - base].iter_mut().zip(&p.local_vertices[a..b]) {
+                let (a, b) = (offsets[k] as usize, offsets[k + 1] as usize);
+                for (w, l) in world[a - base..b - base].iter_mut().zip(&local[a..b]) {
                     *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
                 }
             }
-        };
-        if self.pool.is_none() {
-            place(0, &mut s.world, &mut s.velocity);
-            return;
-        }
-        // Split the vertex and velocity arrays at particle-chunk boundaries.
-        let n = p.len();
-        let chunk = chunk_len(n, self.threads);
-        let mut pieces = Vec::with_capacity(n / chunk + 1);
-        let (mut world, mut velocity) = (&mut s.world[..], &mut s.velocity[..]);
-        let mut k0 = 0;
-        while k0 < n {
-            let k1 = (k0 + chunk).min(n);
-            let vertices = (p.vertex_offsets[k1] - p.vertex_offsets[k0]) as usize;
-            let (w, w_rest) = std::mem::take(&mut world).split_at_mut(vertices);
-            let (v, v_rest) = std::mem::take(&mut velocity).split_at_mut(k1 - k0);
-            pieces.push((k0, w, v));
-            (world, velocity) = (w_rest, v_rest);
-            k0 = k1;
-        }
-        Self::run_parallel(&self.pool, || {
-            pieces.into_par_iter().for_each(|(k0, w, v)| place(k0, w, v));
         });
     }
 
@@ -464,7 +512,8 @@ impl Simulation {
         self.memory_live = false;
         self.scratch.list.invalidate();
         // The last step's contact outcomes refer to old rows: forget them.
-        self.scratch.outcome.clear();
+        self.scratch.applied.clear();
+        self.scratch.record.clear();
     }
 
     fn rebuild_neighbours(&mut self) {
@@ -473,8 +522,9 @@ impl Simulation {
         let skin = self.params.integrator.verlet_skin;
         self.scratch.list.rebuild(&p.gear[0], &p.radius, &p.fixed, skin);
         // Load the history into the new pair slots (both sequences are sorted by id pair).
-        let pairs = &self.scratch.list.pairs;
-        let memory = &mut self.scratch.memory;
+        let s = &mut self.scratch;
+        let pairs = &s.list.pairs;
+        let memory = &mut s.memory;
         memory.clear();
         memory.resize(pairs.len(), PairMemory::default());
         let mut c = 0;
@@ -488,11 +538,37 @@ impl Simulation {
                 *slot = PairMemory { area: contacts[c].area, spring: contacts[c].spring };
             }
         }
-        self.scratch.outcome.resize(pairs.len(), PairOutcome::default());
+        s.applied.clear();
+        s.applied.resize(pairs.len(), PairLoad::default());
+        s.record.resize(pairs.len(), PairRecord::default());
+        // Pair ends per row, by counting sort; filling in pair order keeps each row's ends in
+        // increasing pair order.
+        s.ends_start.clear();
+        s.ends_start.resize(p.len() + 1, 0);
+        for &(i, j) in pairs {
+            s.ends_start[i as usize + 1] += 1;
+            s.ends_start[j as usize + 1] += 1;
+        }
+        for k in 0..p.len() {
+            s.ends_start[k + 1] += s.ends_start[k];
+        }
+        s.ends.clear();
+        s.ends.resize(2 * pairs.len(), 0);
+        let mut next: Vec<u32> = s.ends_start[..p.len()].to_vec();
+        for (pair, &(i, j)) in pairs.iter().enumerate() {
+            for (row, side) in [(i, 0), (j, 1)] {
+                let slot = &mut next[row as usize];
+                s.ends[*slot as usize] = 2 * pair as u32 + side;
+                *slot += 1;
+            }
+        }
         self.memory_live = true;
     }
 
-    fn evaluate_pairs(&mut self) {
+    /// Narrow phase and contact law for every candidate pair; returns the index of the first
+    /// pair where one polygon contains the other, if any.
+    fn evaluate_pairs(&mut self) -> Option<usize> {
+        let chunk = self.rows_per_piece(self.scratch.list.pairs.len());
         let p = &self.state.particles;
         let s = &mut self.scratch;
         let ctx = PairContext {
@@ -506,121 +582,102 @@ impl Simulation {
             law: &self.law,
             rule: self.params.material.contact_point,
         };
-        let pairs = &s.list.pairs;
-        let memory = &mut s.memory;
-        let outcome = &mut s.outcome;
-        let chunk = chunk_len(pairs.len(), self.threads);
-        Self::run_parallel(&self.pool, || {
-            pairs
-                .par_chunks(chunk)
-                .zip(memory.par_chunks_mut(chunk))
-                .zip(outcome.par_chunks_mut(chunk))
-                .for_each(|((pairs, memory), outcome)| {
-                    for ((&(i, j), mem), out) in pairs.iter().zip(memory).zip(outcome) {
-                        match ctx.evaluate(i as usize, j as usize, mem.area, mem.spring) {
-                            PairEval::Apart => {
-                                *mem = PairMemory::default();
-                                out.status = PairStatus::Apart;
-                            }
-                            PairEval::Contained => out.status = PairStatus::Contained,
-                            PairEval::Touching { area, force, frame } => {
-                                *mem = PairMemory { area, spring: force.spring };
-                                *out = PairOutcome {
-                                    status: PairStatus::Touching,
-                                    force,
-                                    point: frame.point,
-                                    normal: frame.normal,
-                                    area,
-                                    char_length: frame.char_length,
-                                };
-                            }
+        let pieces: Vec<_> = s
+            .list
+            .pairs
+            .chunks(chunk)
+            .zip(s.memory.chunks_mut(chunk))
+            .zip(s.applied.chunks_mut(chunk).zip(s.record.chunks_mut(chunk)))
+            .enumerate()
+            .collect();
+        // The minimum is the same whatever order the pieces run in.
+        let first_contained = AtomicUsize::new(usize::MAX);
+        for_each_piece(
+            self.pool.as_deref(),
+            pieces,
+            |(c, ((pairs, memory), (applied, record)))| {
+                for (k, &(i, j)) in pairs.iter().enumerate() {
+                    let (mem, out) = (&mut memory[k], &mut applied[k]);
+                    match ctx.evaluate(i as usize, j as usize, mem.area, mem.spring) {
+                        PairEval::Apart => {
+                            *mem = PairMemory::default();
+                            out.status = PairStatus::Apart;
+                        }
+                        PairEval::Contained => {
+                            out.status = PairStatus::Contained;
+                            first_contained.fetch_min(c * chunk + k, Ordering::Relaxed);
+                        }
+                        PairEval::Touching { area, force, frame } => {
+                            *mem = PairMemory { area, spring: force.spring };
+                            *out = PairLoad {
+                                status: PairStatus::Touching,
+                                force_on_j: force.force_on_j,
+                                torque_i: force.torque_i,
+                                torque_j: force.torque_j,
+                            };
+                            record[k] = PairRecord {
+                                point: frame.point,
+                                normal: frame.normal,
+                                area,
+                                char_length: frame.char_length,
+                                fn_total: force.fn_total,
+                                fn_elastic: force.fn_elastic,
+                                ft: force.ft,
+                            };
                         }
                     }
-                });
-        });
+                }
+            },
+        );
+        Some(first_contained.into_inner()).filter(|&k| k != usize::MAX)
     }
 
-    fn check_contained(&self) -> Result<(), EngineError> {
-        let s = &self.scratch;
-        if let Some(k) = s.outcome.iter().position(|o| o.status == PairStatus::Contained) {
-            let (i, j) = s.list.pairs[k];
-            let p = &self.state.particles;
-            let (inner, outer) =
-                if p.area[i as usize] < p.area[j as usize] { (i, j) } else { (j, i) };
-            return Err(EngineError::Contained {
-                inner: p.id[inner as usize],
-                outer: p.id[outer as usize],
-                time: self.state.time,
-            });
-        }
-        Ok(())
-    }
-
-    fn accumulate(&mut self) {
+    fn check_contained(&self, first: Option<usize>) -> Result<(), EngineError> {
+        let Some(k) = first else { return Ok(()) };
+        let (i, j) = self.scratch.list.pairs[k];
         let p = &self.state.particles;
-        let s = &mut self.scratch;
-        s.load.clear();
-        s.load.resize(p.len(), [0.0; 3]);
-        for (&(i, j), o) in s.list.pairs.iter().zip(&s.outcome) {
-            if o.status == PairStatus::Touching {
-                let (i, j, f) = (i as usize, j as usize, &o.force);
-                s.load[i][0] -= f.force_on_j.x;
-                s.load[i][1] -= f.force_on_j.y;
-                s.load[i][2] += f.torque_i;
-                s.load[j][0] += f.force_on_j.x;
-                s.load[j][1] += f.force_on_j.y;
-                s.load[j][2] += f.torque_j;
-            }
-        }
+        let (inner, outer) = if p.area[i as usize] < p.area[j as usize] { (i, j) } else { (j, i) };
+        Err(EngineError::Contained {
+            inner: p.id[inner as usize],
+            outer: p.id[outer as usize],
+            time: self.state.time,
+        })
     }
 
+    /// Gathers each movable particle's force and torque and applies the Gear corrector.
     fn correct(&mut self) {
+        let chunk = self.rows_per_piece(self.state.particles.len());
         let dt = self.state.gear_dt;
         let half_dt2 = 0.5 * dt * dt;
         let g = self.state.gravity;
         let drag = self.params.drag_rate;
         let p = &mut self.state.particles;
-        let load = &self.scratch.load;
-        let velocity = &self.scratch.velocity;
+        let s = &self.scratch;
+        let (applied, ends_start, ends) = (&s.applied[..], &s.ends_start[..], &s.ends[..]);
+        let velocity = &s.velocity;
         let (inv_mass, inv_inertia, fixed) = (&p.inv_mass, &p.inv_inertia, &p.fixed);
-        let [r0, r1, r2, r3, r4, r5] = &mut p.gear;
-        let chunk = chunk_len(fixed.len(), self.threads);
+        let pieces = gear_pieces(&mut p.gear, chunk);
         // Elementwise per particle: any split gives the same bits.
-        Self::run_parallel(&self.pool, || {
-            r0.par_chunks_mut(chunk)
-                .zip(r1.par_chunks_mut(chunk))
-                .zip(r2.par_chunks_mut(chunk))
-                .zip(r3.par_chunks_mut(chunk))
-                .zip(r4.par_chunks_mut(chunk))
-                .zip(r5.par_chunks_mut(chunk))
-                .enumerate()
-                .for_each(|(c, (((((a, b), cc), d), e), f))| {
-                    let k0 = c * chunk;
-                    for dk in 0..a.len() {
-                        let k = k0 + dk;
-                        if fixed[k] {
-                            continue;
-                        }
-                        let (force, v) = (load[k], velocity[k]);
-                        let accel = [
-                            force[0] * inv_mass[k] - drag * v[0],
-                            force[1] * inv_mass[k] - g - drag * v[1],
-                            force[2] * inv_inertia[k] - drag * v[2],
-                        ];
-                        gear::correct(
-                            [
-                                &mut a[dk],
-                                &mut b[dk],
-                                &mut cc[dk],
-                                &mut d[dk],
-                                &mut e[dk],
-                                &mut f[dk],
-                            ],
-                            accel,
-                            half_dt2,
-                        );
-                    }
-                });
+        for_each_piece(self.pool.as_deref(), pieces, |(k0, mut rows)| {
+            for dk in 0..rows[0].len() {
+                let k = k0 + dk;
+                if fixed[k] {
+                    continue;
+                }
+                // Before the first rebuild there are no pairs (and no ends).
+                let force = if ends_start.len() > k + 1 {
+                    load_on(k, ends_start, ends, applied)
+                } else {
+                    [0.0; 3]
+                };
+                let v = velocity[k];
+                let accel = [
+                    force[0] * inv_mass[k] - drag * v[0],
+                    force[1] * inv_mass[k] - g - drag * v[1],
+                    force[2] * inv_inertia[k] - drag * v[2],
+                ];
+                gear::correct(rows.each_mut().map(|r| &mut r[dk]), accel, half_dt2);
+            }
         });
     }
 
@@ -677,11 +734,11 @@ impl Simulation {
         }
         // Contacts as the last step applied them (evaluated at its predicted state).
         let mut contacts = ContactTable::default();
-        for (&(i, j), o) in self.scratch.list.pairs.iter().zip(&self.scratch.outcome) {
-            if o.status != PairStatus::Touching {
+        let s = &self.scratch;
+        for ((&(i, j), a), o) in s.list.pairs.iter().zip(&s.applied).zip(&s.record) {
+            if a.status != PairStatus::Touching {
                 continue;
             }
-            let f = &o.force;
             contacts.i.push(p.id[i as usize]);
             contacts.j.push(p.id[j as usize]);
             contacts.sx.push(o.point.x);
@@ -690,12 +747,12 @@ impl Simulation {
             contacts.ny.push(o.normal.y);
             contacts.overlap_area.push(o.area);
             contacts.char_length.push(o.char_length);
-            contacts.fn_total.push(f.fn_total);
-            contacts.fn_elastic.push(f.fn_elastic);
-            contacts.ft.push(f.ft);
-            contacts.fx.push(f.force_on_j.x);
-            contacts.fy.push(f.force_on_j.y);
-            contacts.mu_eff.push(if f.fn_elastic > 0.0 { f.ft.abs() / f.fn_elastic } else { 0.0 });
+            contacts.fn_total.push(o.fn_total);
+            contacts.fn_elastic.push(o.fn_elastic);
+            contacts.ft.push(o.ft);
+            contacts.fx.push(a.force_on_j.x);
+            contacts.fy.push(a.force_on_j.y);
+            contacts.mu_eff.push(if o.fn_elastic > 0.0 { o.ft.abs() / o.fn_elastic } else { 0.0 });
         }
         StateSnapshot { time: st.time, gravity: st.gravity, particles: table, contacts }
     }

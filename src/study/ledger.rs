@@ -66,11 +66,9 @@ impl std::fmt::Display for JobStatus {
 pub struct StageSeconds {
     /// Neighbour-list rebuilds.
     pub broad_phase: f64,
-    /// Polygon overlaps and contact geometry.
+    /// Polygon overlaps, contact geometry and the contact law.
     pub narrow_phase: f64,
-    /// Contact forces and their accumulation.
-    pub forces: f64,
-    /// Gear predictor and corrector.
+    /// Gear predictor and corrector (with the per-particle force gather).
     pub integration: f64,
     /// Writing recorded states (Parquet) and job records.
     pub output: f64,
@@ -84,7 +82,6 @@ impl StageSeconds {
         StageSeconds {
             broad_phase: t.broad_phase.as_secs_f64(),
             narrow_phase: t.narrow_phase.as_secs_f64(),
-            forces: t.accumulate.as_secs_f64(),
             integration: (t.predict + t.correct).as_secs_f64(),
             output: 0.0,
             analysis: 0.0,
@@ -95,7 +92,6 @@ impl StageSeconds {
     pub fn add(&mut self, other: &StageSeconds) {
         self.broad_phase += other.broad_phase;
         self.narrow_phase += other.narrow_phase;
-        self.forces += other.forces;
         self.integration += other.integration;
         self.output += other.output;
         self.analysis += other.analysis;
