@@ -814,3 +814,39 @@ impl PairContext<'_> {
 
 /// Order of the Gear method's derivative arrays, re-exported for protocol code.
 pub const ORDER: usize = GEAR_ORDER;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn without_a_pool_every_piece_runs_on_the_calling_thread_in_order() {
+        // One thread must mean one thread: rayon's iterators would quietly use its global pool.
+        let me = std::thread::current().id();
+        let seen = std::sync::Mutex::new(Vec::new());
+        for_each_piece(None, (0..64).collect(), |k: usize| {
+            seen.lock().unwrap().push((k, std::thread::current().id()));
+        });
+        let seen = seen.into_inner().unwrap();
+        assert_eq!(seen.iter().map(|s| s.0).collect::<Vec<_>>(), (0..64).collect::<Vec<_>>());
+        assert!(seen.iter().all(|s| s.1 == me));
+    }
+
+    #[test]
+    fn gear_pieces_cover_every_row_once() {
+        let mut gear: [Vec<Coords>; GEAR_ORDER] = Default::default();
+        for (order, rows) in gear.iter_mut().enumerate() {
+            rows.extend((0..10).map(|k| [k as f64, order as f64, 0.0]));
+        }
+        let pieces = gear_pieces(&mut gear, 4);
+        assert_eq!(
+            pieces.iter().map(|p| (p.0, p.1[0].len())).collect::<Vec<_>>(),
+            [(0, 4), (4, 4), (8, 2)]
+        );
+        for (k0, rows) in &pieces {
+            for (order, r) in rows.iter().enumerate() {
+                assert_eq!(r[0], [*k0 as f64, order as f64, 0.0]);
+            }
+        }
+    }
+}
