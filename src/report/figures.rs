@@ -16,6 +16,7 @@ use std::error::Error;
 use std::path::Path;
 use std::sync::Once;
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -542,6 +543,37 @@ fn plot_pixels(area: &Area<'_>, caption: u32, margin: u32, xl: u32, yl: u32) -> 
     (w.saturating_sub(2 * margin + yl), h.saturating_sub(2 * margin + xl + caption))
 }
 
+/// A chart of the region [xlo, xhi] × [ylo, yhi] (m) drawn to scale on `area` under `caption`
+/// (font size `caption_size`), with labelled x and y axes and no grid.
+fn map_chart<'a, 'b>(
+    area: &'a Area<'b>,
+    caption: &str,
+    caption_size: u32,
+    margin: u32,
+    (xlo, xhi, ylo, yhi): (f64, f64, f64, f64),
+) -> DrawResult<ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>> {
+    let (x_labels, y_labels) = (60, 90);
+    let px = plot_pixels(area, caption_size + 10, margin, x_labels, y_labels);
+    let (x0, x1, y0, y1) = equal_aspect(xlo, xhi, ylo, yhi, px);
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, font(caption_size))
+        .margin(margin)
+        .x_label_area_size(x_labels)
+        .y_label_area_size(y_labels)
+        .build_cartesian_2d(x0..x1, y0..y1)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .label_style(font(18))
+        .axis_desc_style(font(20))
+        .x_label_formatter(&|v| tick(*v))
+        .y_label_formatter(&|v| tick(*v))
+        .draw()?;
+    Ok(chart)
+}
+
 /// A vertical colour bar for `scale` on `area`, labelled `desc`.
 fn colour_bar(area: &Area<'_>, scale: &ColourScale, desc: &str) -> DrawResult {
     let mut chart = ChartBuilder::on(area)
@@ -615,24 +647,8 @@ fn stress_maps(fig: &Figure, g: &GroupSummary, rows: &[FieldRow], state: &str) -
         for (area, (name, map, boxes)) in body.split_evenly((3, 1)).iter().zip(&panels) {
             let (map_area, bar_area) = area.split_horizontally(area.dim_in_pixel().0 - 190);
             let scale = ColourScale::fit(*map, boxes.iter().map(|r| -r.mean));
-            let px = plot_pixels(&map_area, 36, 12, 60, 90);
-            let (x0, x1, y0, y1) = equal_aspect(xlo, xhi, ylo, yhi, px);
-            let mut chart = ChartBuilder::on(&map_area)
-                .caption(format!("{name} (N/m)"), font(26))
-                .margin(12)
-                .x_label_area_size(60)
-                .y_label_area_size(90)
-                .build_cartesian_2d(x0..x1, y0..y1)?;
-            chart
-                .configure_mesh()
-                .disable_mesh()
-                .x_desc("x (m)")
-                .y_desc("y (m)")
-                .label_style(font(18))
-                .axis_desc_style(font(20))
-                .x_label_formatter(&|v| tick(*v))
-                .y_label_formatter(&|v| tick(*v))
-                .draw()?;
+            let caption = format!("{name} (N/m)");
+            let mut chart = map_chart(&map_area, &caption, 26, 12, (xlo, xhi, ylo, yhi))?;
             chart.draw_series(boxes.iter().map(|r| {
                 let h = 0.5 * stride;
                 Rectangle::new(
@@ -710,24 +726,7 @@ fn pile(fig: &Figure, g: &GroupSummary, state_dir: &Path) -> Result<Vec<u8>> {
     };
     render(fig, |root| {
         let (main, bar) = root.split_horizontally(root.dim_in_pixel().0 - 190);
-        let px = plot_pixels(&main, 40, 16, 60, 90);
-        let (x0, x1, y0, y1) = equal_aspect(xlo, xhi, ylo, yhi, px);
-        let mut chart = ChartBuilder::on(&main)
-            .caption(title, font(28))
-            .margin(16)
-            .x_label_area_size(60)
-            .y_label_area_size(90)
-            .build_cartesian_2d(x0..x1, y0..y1)?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_desc("x (m)")
-            .y_desc("y (m)")
-            .label_style(font(18))
-            .axis_desc_style(font(20))
-            .x_label_formatter(&|v| tick(*v))
-            .y_label_formatter(&|v| tick(*v))
-            .draw()?;
+        let mut chart = map_chart(&main, &title, 28, 16, (xlo, xhi, ylo, yhi))?;
         let grey = RGBColor(150, 150, 150);
         let outline = |k: usize| p.vertices(k).map(|v| (v.x, v.y)).collect::<Vec<_>>();
         let colour = |k: usize| if p.fixed[k] { grey } else { scale.colour(pressure[k]) };
@@ -742,7 +741,8 @@ fn pile(fig: &Figure, g: &GroupSummary, state_dir: &Path) -> Result<Vec<u8>> {
             PathElement::new(ring, dark.stroke_width(1))
         }))?;
         // Force chains: a quadrilateral from centre to centre whose width is ∝ F_n.
-        let pixels_per_m = f64::from(px.0.max(1)) / (x1 - x0);
+        let x_span = chart.x_range().end - chart.x_range().start;
+        let pixels_per_m = f64::from(chart.plotting_area().dim_in_pixel().0.max(1)) / x_span;
         if fn_max > 0.0 {
             let chains = (0..c.len()).filter_map(|k| {
                 let width = MAX_CHAIN_WIDTH * diameter * c.fn_total[k] / fn_max;
