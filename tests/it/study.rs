@@ -778,19 +778,25 @@ fn study_binary_killed_with_sigkill_resumes_to_identical_files() {
     assert!(record.attempts.last().unwrap().resumed_from.is_some());
 }
 
-#[test]
-fn study_failed_job_is_recorded_does_not_stop_others_and_is_retried() {
-    let r = reference();
-    let dir = tempfile::tempdir().unwrap();
-    let output = dir.path().join("out");
-    // The tiny pile, plus a group whose pouring time limit is hit after a few steps.
+/// Writes, in `dir`, the tiny pile's manifest plus a group `hasty` whose pouring time limit is
+/// hit after a few steps (so its job fails); returns its path.
+fn mixed_manifest(dir: &std::path::Path) -> std::path::PathBuf {
     let text = tiny_manifest(400.0).replace(
         r#"{ "name": "point", "protocol": "point_source", "replicas": 1 }"#,
         r#"{ "name": "point", "protocol": "point_source", "replicas": 1 },
     { "name": "hasty", "protocol": "line_source", "replicas": 1, "pour": { "max_time": 0.01 } }"#,
     );
-    let file = dir.path().join("mixed.json");
+    let file = dir.join("mixed.json");
     std::fs::write(&file, text).unwrap();
+    file
+}
+
+#[test]
+fn study_failed_job_is_recorded_does_not_stop_others_and_is_retried() {
+    let r = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("out");
+    let file = mixed_manifest(dir.path());
     let plan = Plan::load(&file, Some(&output)).unwrap();
     assert_eq!(plan.jobs.len(), 2);
     let opts = RunOptions { workers: Some(2), ..quiet(None) };
@@ -839,13 +845,7 @@ fn study_job_index_runs_one_job_and_sigusr1_checkpoints() {
     let dir = tempfile::tempdir().unwrap();
     let output = dir.path().join("out");
     // The tiny pile (plan index 1: `point-…` sorts after `hasty-…`) and a job that fails.
-    let text = tiny_manifest(400.0).replace(
-        r#"{ "name": "point", "protocol": "point_source", "replicas": 1 }"#,
-        r#"{ "name": "point", "protocol": "point_source", "replicas": 1 },
-    { "name": "hasty", "protocol": "line_source", "replicas": 1, "pour": { "max_time": 0.01 } }"#,
-    );
-    let file = dir.path().join("mixed.json");
-    std::fs::write(&file, text).unwrap();
+    let file = mixed_manifest(dir.path());
     let plan = Plan::load(&file, Some(&output)).unwrap();
     let k = plan.jobs.iter().position(|j| j.group == "point").unwrap();
     let point_dir = output.join("jobs").join(&plan.jobs[k].id);
