@@ -115,8 +115,13 @@ pub struct JobOutput {
 pub enum JobError {
     #[error(transparent)]
     Engine(#[from] EngineError),
-    #[error("{phase} did not finish within its limit of {limit} s of simulated time")]
-    Timeout { phase: String, limit: f64 },
+    #[error("{phase} did not finish within its limit of {limit} s of simulated time{detail}")]
+    Timeout {
+        phase: String,
+        limit: f64,
+        /// What was still going on (starts with ": "), or empty.
+        detail: String,
+    },
     #[error("cancelled at t = {time} s; a checkpoint was written, run again to resume")]
     Cancelled { time: f64 },
     #[error("aborted by the test hook")]
@@ -388,9 +393,15 @@ impl Runner<'_> {
                         )?;
                     }
                     if step as f64 * dt > spec.pour.max_time {
+                        let present = self.movable();
                         return Err(JobError::Timeout {
                             phase: "pouring".into(),
                             limit: spec.pour.max_time,
+                            detail: format!(
+                                ": {present} of {} particles present ({} removed below the floor)",
+                                spec.particles,
+                                self.sim.state_view().removed
+                            ),
                         });
                     }
                     (Phase::Pouring, None)
@@ -411,6 +422,7 @@ impl Runner<'_> {
                             return Err(JobError::Timeout {
                                 phase: "settling to the pre state".into(),
                                 limit: spec.rest.max_time,
+                                detail: self.restlessness(spec.gravity),
                             });
                         }
                         self.stage = Stage::Settling { since_step: since, calm_steps: calm };
@@ -452,6 +464,7 @@ impl Runner<'_> {
                                         spec.relaxation.targets[t].name
                                     ),
                                     limit: spec.rest.max_time,
+                                    detail: self.restlessness(g1),
                                 });
                             }
                             self.stage =
@@ -486,6 +499,38 @@ impl Runner<'_> {
         } else {
             0
         }
+    }
+
+    /// Why the pile is not at rest, for a timeout's message: the mean kinetic energy against the
+    /// threshold, and where the most energetic particle is and how fast it moves.
+    fn restlessness(&self, g: f64) -> String {
+        let st = self.sim.state_view();
+        let p = &st.particles;
+        let inv_dt = 1.0 / st.gear_dt;
+        let energy = |k: usize| {
+            let v = p.gear[1][k];
+            let (vx, vy, w) = (v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt);
+            0.5 * p.mass[k] * (vx * vx + vy * vy) + 0.5 * p.inertia[k] * w * w
+        };
+        let movable: Vec<usize> = (0..p.len()).filter(|&k| !p.fixed[k]).collect();
+        let total: f64 = movable.iter().map(|&k| energy(k)).sum();
+        let Some(&k) = movable.iter().max_by(|&&a, &&b| energy(a).total_cmp(&energy(b))) else {
+            return String::new();
+        };
+        let (q, v) = (p.gear[0][k], p.gear[1][k]);
+        format!(
+            ": mean kinetic energy {:.2e} J/m per particle against the threshold {:.2e}; the most \
+             energetic particle, id {}, at x = {:.4} m, y = {:.4} m, moves at {:.2e} m/s and \
+             turns at {:.2e} rad/s, {:.0} % of the total",
+            total / movable.len() as f64,
+            self.rest_threshold(g),
+            p.id[k],
+            q[0],
+            q[1],
+            v[0].hypot(v[1]) * inv_dt,
+            v[2].abs() * inv_dt,
+            100.0 * energy(k) / total.max(f64::MIN_POSITIVE),
+        )
     }
 
     fn start_relaxation(&mut self, target: usize, since_step: u64) {

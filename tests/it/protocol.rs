@@ -268,6 +268,21 @@ fn a_job_with_too_large_a_time_step_fails_naming_the_step_and_the_limit() {
     assert!(msg.contains("2e-4") && msg.contains("limit"), "{msg}");
 }
 
+#[test]
+fn a_pile_that_does_not_settle_in_time_fails_saying_what_still_moves() {
+    // 20 particles poured, then 0.01 s to settle: not enough, so the job must fail and say how
+    // far from rest the pile is and where the most energetic particle is.
+    let mut spec = small_spec(ProtocolKind::PointSource, 20);
+    spec.rest.max_time = 0.01;
+    let err = run(&spec, None, None).unwrap_err();
+    assert!(matches!(err, JobError::Timeout { .. }), "{err}");
+    let msg = err.to_string();
+    assert!(msg.starts_with("settling to the pre state did not finish within its limit of 0.01 s"));
+    for part in ["mean kinetic energy", "threshold", "most energetic particle, id", "m/s"] {
+        assert!(msg.contains(part), "{part:?} missing in: {msg}");
+    }
+}
+
 /// SPEC §7 on a real resting pile: the floor carries the weight; the virial of the particle
 /// stresses obeys Σ_p A_p σ^p_yy = Σ_floor contacts s_y F_y − g Σ_p m_p y_p; and the bottom row
 /// of boxes carries −(g/L) Σ_p m_p clamp(y_p − floor_top, 0, L) (see
