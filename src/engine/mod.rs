@@ -681,18 +681,19 @@ impl Simulation {
         });
     }
 
+    /// Kinetic energy (translation and rotation) of the particle in row `k`, J/m.
+    pub fn kinetic_energy_of(&self, k: usize) -> f64 {
+        let p = &self.state.particles;
+        let inv_dt = 1.0 / self.state.gear_dt;
+        let v = p.gear[1][k];
+        let (vx, vy, w) = (v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt);
+        0.5 * p.mass[k] * (vx * vx + vy * vy) + 0.5 * p.inertia[k] * w * w
+    }
+
     /// Total kinetic energy of the movable particles, J/m.
     pub fn kinetic_energy(&self) -> f64 {
         let p = &self.state.particles;
-        let inv_dt = 1.0 / self.state.gear_dt;
-        (0..p.len())
-            .filter(|&k| !p.fixed[k])
-            .map(|k| {
-                let v = p.gear[1][k];
-                let (vx, vy, w) = (v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt);
-                0.5 * p.mass[k] * (vx * vx + vy * vy) + 0.5 * p.inertia[k] * w * w
-            })
-            .sum()
+        (0..p.len()).filter(|&k| !p.fixed[k]).map(|k| self.kinetic_energy_of(k)).sum()
     }
 
     /// Recorded snapshot of the current state: particles (corrected positions and velocities,

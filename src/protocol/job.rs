@@ -413,7 +413,13 @@ impl Runner<'_> {
                         if calm >= hold_steps {
                             self.record("pre", &mut ctl)?;
                             self.pre = Some(self.sim.state().clone());
-                            self.start_relaxation(0, step);
+                            if spec.relaxation.targets.is_empty() {
+                                // A library job without targets ends at the pre state (study
+                                // manifests require at least one target).
+                                self.stage = Stage::Done;
+                            } else {
+                                self.start_relaxation(0, step);
+                            }
                             self.checkpoint(&ctl)?;
                             last_checkpoint = Instant::now();
                             continue;
@@ -493,12 +499,33 @@ impl Runner<'_> {
 
     /// Updates the count of consecutive calm steps (checked every [`CHECK_EVERY`] steps).
     fn update_calm(&self, calm: u64, g: f64) -> u64 {
-        let n = self.movable().max(1) as f64;
-        if self.sim.kinetic_energy() / n < self.rest_threshold(g) {
+        if self.mean_kinetic_energy() < self.rest_threshold(g) {
             calm + CHECK_EVERY
         } else {
             0
         }
+    }
+
+    /// Mean kinetic energy per movable particle, J/m, leaving out the
+    /// `rest.ignore_most_energetic` most energetic ones.
+    fn mean_kinetic_energy(&self) -> f64 {
+        let skip = self.spec.rest.ignore_most_energetic as usize;
+        let n = self.movable();
+        if skip == 0 {
+            return self.sim.kinetic_energy() / n.max(1) as f64;
+        }
+        let p = &self.sim.state_view().particles;
+        let mut energies: Vec<f64> =
+            (0..p.len()).filter(|&k| !p.fixed[k]).map(|k| self.sim.kinetic_energy_of(k)).collect();
+        if energies.len() <= skip {
+            return 0.0;
+        }
+        let keep = energies.len() - skip;
+        energies.select_nth_unstable_by(keep - 1, f64::total_cmp);
+        // Sorted before summing, so the sum does not depend on the selection's order.
+        let kept = &mut energies[..keep];
+        kept.sort_unstable_by(f64::total_cmp);
+        kept.iter().sum::<f64>() / keep as f64
     }
 
     /// Why the pile is not at rest, for a timeout's message: the mean kinetic energy against the
@@ -506,23 +533,18 @@ impl Runner<'_> {
     fn restlessness(&self, g: f64) -> String {
         let st = self.sim.state_view();
         let p = &st.particles;
-        let inv_dt = 1.0 / st.gear_dt;
-        let energy = |k: usize| {
-            let v = p.gear[1][k];
-            let (vx, vy, w) = (v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt);
-            0.5 * p.mass[k] * (vx * vx + vy * vy) + 0.5 * p.inertia[k] * w * w
-        };
         let movable: Vec<usize> = (0..p.len()).filter(|&k| !p.fixed[k]).collect();
+        let energy = |k: usize| self.sim.kinetic_energy_of(k);
         let total: f64 = movable.iter().map(|&k| energy(k)).sum();
         let Some(&k) = movable.iter().max_by(|&&a, &&b| energy(a).total_cmp(&energy(b))) else {
             return String::new();
         };
-        let (q, v) = (p.gear[0][k], p.gear[1][k]);
+        let (q, v, inv_dt) = (p.gear[0][k], p.gear[1][k], 1.0 / st.gear_dt);
         format!(
             ": mean kinetic energy {:.2e} J/m per particle against the threshold {:.2e}; the most \
              energetic particle, id {}, at x = {:.4} m, y = {:.4} m, moves at {:.2e} m/s and \
-             turns at {:.2e} rad/s, {:.0} % of the total",
-            total / movable.len() as f64,
+             turns at {:.2e} rad/s, {:.0} % of the total (see `rest.ignore_most_energetic`)",
+            self.mean_kinetic_energy(),
             self.rest_threshold(g),
             p.id[k],
             q[0],

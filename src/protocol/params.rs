@@ -61,11 +61,27 @@ pub struct RestParams {
     pub hold_time: f64,
     /// Longest simulated time one relaxation to rest may take, s, before the job fails.
     pub max_time: f64,
+    /// How many of the most energetic particles the mean leaves out (default 0: every movable
+    /// particle counts, as SPEC says). A lone particle balanced on a single contact at the toe
+    /// of a pile can rock for ever (a self-sustained mode of the overlap-area contact law that
+    /// Δt does not change) and keep a pile that is otherwise static from ever counting as at
+    /// rest; 1 or 2 here lets such a pile finish.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub ignore_most_energetic: u32,
+}
+
+fn is_zero(n: &u32) -> bool {
+    *n == 0
 }
 
 impl Default for RestParams {
     fn default() -> Self {
-        Self { kinetic_energy_factor: 1e-7, hold_time: 0.05, max_time: 30.0 }
+        Self {
+            kinetic_energy_factor: 1e-7,
+            hold_time: 0.05,
+            max_time: 30.0,
+            ignore_most_energetic: 0,
+        }
     }
 }
 

@@ -283,6 +283,20 @@ fn a_pile_that_does_not_settle_in_time_fails_saying_what_still_moves() {
     }
 }
 
+#[test]
+fn particles_left_out_of_the_rest_criterion_do_not_hold_the_pile_up() {
+    // Leaving out every particle makes the freshly poured pile count as calm at once: the pre
+    // state comes one hold time after pouring ends, where the full criterion would time out.
+    let mut spec = small_spec(ProtocolKind::PointSource, 20);
+    spec.rest.max_time = 0.1;
+    spec.relaxation.targets.clear();
+    spec.rest.ignore_most_energetic = 20;
+    let states = run(&spec, None, None).unwrap();
+    assert_eq!(states.len(), 1);
+    spec.rest.ignore_most_energetic = 0;
+    assert!(matches!(run(&spec, None, None), Err(JobError::Timeout { .. })));
+}
+
 /// SPEC §7 on a real resting pile: the floor carries the weight; the virial of the particle
 /// stresses obeys Σ_p A_p σ^p_yy = Σ_floor contacts s_y F_y − g Σ_p m_p y_p; and the bottom row
 /// of boxes carries −(g/L) Σ_p m_p clamp(y_p − floor_top, 0, L) (see
