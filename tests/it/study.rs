@@ -300,7 +300,12 @@ fn study_shipped_manifests_are_valid() {
         assert_eq!(job.spec.integrator.dt, 2e-6);
         assert_eq!(job.spec.relaxation.targets.len(), 1);
         assert_eq!(job.spec.relaxation.targets[0].factor, Some(0.9));
+        // The rates the insertion-rate study (`studies/rate.json`) found quasi-static.
+        let rate = if job.group == "point" { 25.0 } else { 100.0 };
+        assert_eq!(job.spec.pour.insertion_rate, rate, "{}", job.id);
     }
+    let rates = Plan::load(&repo("studies/rate.json"), None).unwrap();
+    assert!(rates.jobs.iter().any(|j| j.spec.pour.insertion_rate == 12.5));
     let gravity = Plan::load(&repo("studies/gravity.json"), None).unwrap();
     let mut built: Vec<f64> = gravity.jobs.iter().map(|j| j.spec.gravity).collect();
     built.dedup();
