@@ -10,7 +10,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::engine::floor::add_floor;
-use crate::engine::{EngineError, EngineParams, Simulation, StageTimes};
+use crate::engine::{EngineError, EngineParams, NarrowPhaseCensus, Simulation, StageTimes};
 use crate::geometry::random_polygon;
 use crate::math::{vec2, Vec2};
 use crate::model::params::{ShapeParams, STANDARD_GRAVITY};
@@ -49,6 +49,9 @@ pub struct BenchReport {
     pub ns_per_contact: f64,
     /// Share of the step's wall time per stage.
     pub stage_fraction: StageFractions,
+    /// Candidate pairs by narrow-phase outcome at the end of the run, with the time each
+    /// outcome costs (ns per pair, measured separately, serially).
+    pub narrow_phase: NarrowPhaseCensus,
     /// Seconds spent building (or loading) the packing.
     pub setup_seconds: f64,
     pub packing_cached: bool,
@@ -114,6 +117,7 @@ pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> anyhow::Result<
     let seconds = start.elapsed().as_secs_f64();
     let movable = sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
     let contacts = contacts_seen as f64 / cfg.steps.max(1) as f64;
+    let narrow_phase = sim.narrow_phase_census(20);
     Ok(BenchReport {
         particles: movable,
         steps: cfg.steps,
@@ -126,6 +130,7 @@ pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> anyhow::Result<
         neighbor_rebuilds: sim.neighbour_rebuilds() - rebuilds_before,
         ns_per_contact: seconds * 1e9 / contacts_seen.max(1) as f64,
         stage_fraction: StageFractions::from(&sim.times),
+        narrow_phase,
         setup_seconds,
         packing_cached: cached,
     })

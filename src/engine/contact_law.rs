@@ -61,6 +61,14 @@ impl ContactLaw {
         }
     }
 
+    /// Normal damping coefficient γ·sqrt(Y·m⊥) of a pair, kg/s (m⊥ = 1/(1/m_i + 1/m_j), inverse
+    /// masses in 1/kg, 0 for a fixed body): a constant of the pair, so the engine computes it
+    /// once per neighbour-list rebuild.
+    #[inline]
+    pub fn normal_damping_coefficient(&self, inv_mass_i: f64, inv_mass_j: f64) -> f64 {
+        self.normal_damping * (self.youngs_modulus / (inv_mass_i + inv_mass_j)).sqrt()
+    }
+
     /// Evaluates the contact with overlap `area` (m²), its previous-step area `area_prev`
     /// (0 for a new contact) and stored spring `spring_prev`, in the frame `f`.
     #[inline]
@@ -72,14 +80,28 @@ impl ContactLaw {
         f: &ContactFrame,
         b: &ContactBodies,
     ) -> ContactForce {
+        let damping = self.normal_damping_coefficient(b.inv_mass_i, b.inv_mass_j);
+        self.evaluate_with_damping(area, area_prev, spring_prev, f, b, damping)
+    }
+
+    /// [`ContactLaw::evaluate`] with the pair's [`ContactLaw::normal_damping_coefficient`]
+    /// given (the same bits).
+    #[inline]
+    pub fn evaluate_with_damping(
+        &self,
+        area: f64,
+        area_prev: f64,
+        spring_prev: f64,
+        f: &ContactFrame,
+        b: &ContactBodies,
+        normal_damping_coefficient: f64,
+    ) -> ContactForce {
         let y = self.youngs_modulus;
         let l = f.char_length;
         // Normal: elastic Y·A/l; damping γ·sqrt(Y m⊥)·(ΔA/Δt)/l, never attractive on separation.
         let fn_elastic = y * area / l;
-        let inv_m_normal = b.inv_mass_i + b.inv_mass_j;
         let delta_area = area - area_prev;
-        let damping_star =
-            self.normal_damping * (y / inv_m_normal).sqrt() * delta_area / (self.dt * l);
+        let damping_star = normal_damping_coefficient * delta_area / (self.dt * l);
         let damping = if delta_area >= 0.0 { damping_star } else { damping_star.max(-fn_elastic) };
         let fn_total = fn_elastic + damping;
 

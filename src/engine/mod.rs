@@ -29,7 +29,7 @@ use std::time::{Duration, Instant};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::{self, ContactFrame, Overlap};
+use crate::geometry::{self, ContactFrame, Overlap, SupportHint};
 use crate::math::{vec2, Vec2};
 use crate::model::params::{IntegratorParams, Material};
 use crate::model::particles::{pair_key, ContactMemory, Coords, GEAR_ORDER};
@@ -119,11 +119,15 @@ enum PairStatus {
     Contained,
 }
 
-/// Per-pair history slot, parallel to the neighbour list (scratch view of `SimState::contacts`).
+/// Per-pair slot, parallel to the neighbour list: the history (a scratch view of
+/// `SimState::contacts`), the pair's normal damping coefficient (a constant of the pair) and the
+/// warm start of its support searches (speed only, never part of the state).
 #[derive(Debug, Clone, Copy, Default)]
 struct PairMemory {
     area: f64,
     spring: f64,
+    damping: f64,
+    hint: SupportHint,
 }
 
 /// Buffers the step reuses; all can be rebuilt from the state at will.
@@ -530,12 +534,14 @@ impl Simulation {
         let mut c = 0;
         let contacts = &self.state.contacts;
         for (slot, &(i, j)) in memory.iter_mut().zip(pairs) {
-            let key = pair_key(p.id[i as usize], p.id[j as usize]);
+            let (i, j) = (i as usize, j as usize);
+            slot.damping = self.law.normal_damping_coefficient(p.inv_mass[i], p.inv_mass[j]);
+            let key = pair_key(p.id[i], p.id[j]);
             while c < contacts.len() && contacts[c].key < key {
                 c += 1;
             }
             if c < contacts.len() && contacts[c].key == key {
-                *slot = PairMemory { area: contacts[c].area, spring: contacts[c].spring };
+                (slot.area, slot.spring) = (contacts[c].area, contacts[c].spring);
             }
         }
         s.applied.clear();
@@ -598,9 +604,9 @@ impl Simulation {
             |(c, ((pairs, memory), (applied, record)))| {
                 for (k, &(i, j)) in pairs.iter().enumerate() {
                     let (mem, out) = (&mut memory[k], &mut applied[k]);
-                    match ctx.evaluate(i as usize, j as usize, mem.area, mem.spring) {
+                    match ctx.evaluate(i as usize, j as usize, mem) {
                         PairEval::Apart => {
-                            *mem = PairMemory::default();
+                            (mem.area, mem.spring) = (0.0, 0.0);
                             out.status = PairStatus::Apart;
                         }
                         PairEval::Contained => {
@@ -608,7 +614,7 @@ impl Simulation {
                             first_contained.fetch_min(c * chunk + k, Ordering::Relaxed);
                         }
                         PairEval::Touching { area, force, frame } => {
-                            *mem = PairMemory { area, spring: force.spring };
+                            (mem.area, mem.spring) = (area, force.spring);
                             *out = PairLoad {
                                 status: PairStatus::Touching,
                                 force_on_j: force.force_on_j,
@@ -759,6 +765,78 @@ impl Simulation {
     }
 }
 
+/// Where the narrow phase spends its time, by the outcome of a candidate pair (for `study
+/// bench`; not part of the physics). Times are per pair, ns, measured serially on the current
+/// neighbour list and state.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct NarrowPhaseCensus {
+    /// Candidate pairs whose bounding circles do not overlap.
+    pub circle_rejected: usize,
+    /// Pairs whose circles overlap but whose polygons do not.
+    pub polygon_rejected: usize,
+    /// Touching pairs (overlap, contact frame and contact law evaluated).
+    pub touching: usize,
+    pub ns_per_circle_rejected: f64,
+    pub ns_per_polygon_rejected: f64,
+    pub ns_per_touching: f64,
+}
+
+impl Simulation {
+    /// Classifies every candidate pair of the current list by its narrow-phase outcome and
+    /// times the evaluation of each class separately over `repeats` passes (no state changes).
+    pub fn narrow_phase_census(&self, repeats: usize) -> NarrowPhaseCensus {
+        let p = &self.state.particles;
+        let s = &self.scratch;
+        let ctx = PairContext {
+            positions: &p.gear[0],
+            velocity: &s.velocity,
+            radius: &p.radius,
+            offsets: &p.vertex_offsets,
+            world: &s.world,
+            inv_mass: &p.inv_mass,
+            inv_inertia: &p.inv_inertia,
+            law: &self.law,
+            rule: self.params.material.contact_point,
+        };
+        let mut classes: [Vec<(usize, usize, PairMemory)>; 3] = Default::default();
+        for (&(i, j), m) in s.list.pairs.iter().zip(&s.memory) {
+            let (i, j) = (i as usize, j as usize);
+            let (qi, qj) = (p.gear[0][i], p.gear[0][j]);
+            let (dx, dy) = (qj[0] - qi[0], qj[1] - qi[1]);
+            let reach = p.radius[i] + p.radius[j];
+            let class = if dx * dx + dy * dy >= reach * reach {
+                0
+            } else {
+                match ctx.evaluate(i, j, &mut m.clone()) {
+                    PairEval::Touching { .. } => 2,
+                    _ => 1,
+                }
+            };
+            classes[class].push((i, j, *m));
+        }
+        let time = |pairs: &[(usize, usize, PairMemory)]| {
+            if pairs.is_empty() {
+                return 0.0;
+            }
+            let start = Instant::now();
+            for _ in 0..repeats.max(1) {
+                for &(i, j, mut m) in pairs {
+                    std::hint::black_box(ctx.evaluate(i, j, &mut m));
+                }
+            }
+            start.elapsed().as_secs_f64() * 1e9 / (pairs.len() * repeats.max(1)) as f64
+        };
+        NarrowPhaseCensus {
+            circle_rejected: classes[0].len(),
+            polygon_rejected: classes[1].len(),
+            touching: classes[2].len(),
+            ns_per_circle_rejected: time(&classes[0]),
+            ns_per_polygon_rejected: time(&classes[1]),
+            ns_per_touching: time(&classes[2]),
+        }
+    }
+}
+
 /// Read-only inputs of the narrow phase for one step.
 struct PairContext<'a> {
     positions: &'a [Coords],
@@ -780,7 +858,9 @@ enum PairEval {
 
 impl PairContext<'_> {
     #[inline]
-    fn evaluate(&self, i: usize, j: usize, area_prev: f64, spring_prev: f64) -> PairEval {
+    /// Narrow phase and contact law of pair (i, j) with its slot `mem` (history read; the
+    /// support hint updated; the caller writes the new history).
+    fn evaluate(&self, i: usize, j: usize, mem: &mut PairMemory) -> PairEval {
         let (qi, qj) = (self.positions[i], self.positions[j]);
         let (dx, dy) = (qj[0] - qi[0], qj[1] - qi[1]);
         let reach = self.radius[i] + self.radius[j];
@@ -789,11 +869,11 @@ impl PairContext<'_> {
         }
         let wi = &self.world[self.offsets[i] as usize..self.offsets[i + 1] as usize];
         let wj = &self.world[self.offsets[j] as usize..self.offsets[j + 1] as usize];
-        match geometry::overlap_polygon_polygon(wi, wj) {
+        let (xi, xj) = (vec2(qi[0], qi[1]), vec2(qj[0], qj[1]));
+        match geometry::overlap_with_hint(wi, wj, xi, xj, &mut mem.hint) {
             Overlap::Separate => PairEval::Apart,
             Overlap::Contained => PairEval::Contained,
             Overlap::Overlapping(g) => {
-                let (xi, xj) = (vec2(qi[0], qi[1]), vec2(qj[0], qj[1]));
                 let frame = geometry::contact_frame(&g, xi, xj, self.rule);
                 let (vi, vj) = (self.velocity[i], self.velocity[j]);
                 let bodies = ContactBodies {
@@ -806,7 +886,14 @@ impl PairContext<'_> {
                     inv_inertia_i: self.inv_inertia[i],
                     inv_inertia_j: self.inv_inertia[j],
                 };
-                let force = self.law.evaluate(g.area, area_prev, spring_prev, &frame, &bodies);
+                let force = self.law.evaluate_with_damping(
+                    g.area,
+                    mem.area,
+                    mem.spring,
+                    &frame,
+                    &bodies,
+                    mem.damping,
+                );
                 PairEval::Touching { area: g.area, force, frame }
             }
         }

@@ -58,17 +58,18 @@ pub fn contact_frame(
     };
     let chord = g.c2 - g.c1;
     let centres = x_j - x_i;
-    let chord_len = chord.norm();
-    let centres_len = centres.norm();
-    let normal = if chord_len > MIN_RELATIVE_CHORD * centres_len && chord_len > 0.0 {
-        let n = perp(chord) / chord_len;
+    let chord2 = chord.norm_squared();
+    let centres2 = centres.norm_squared();
+    // |chord| > MIN·|centres|, compared squared (no square root for the centre distance).
+    let normal = if chord2 > MIN_RELATIVE_CHORD * MIN_RELATIVE_CHORD * centres2 && chord2 > 0.0 {
+        let n = perp(chord) / chord2.sqrt();
         if n.dot(&centres) < 0.0 {
             -n
         } else {
             n
         }
-    } else if centres_len > 0.0 {
-        centres / centres_len
+    } else if centres2 > 0.0 {
+        centres / centres2.sqrt()
     } else {
         vec2(1.0, 0.0)
     };

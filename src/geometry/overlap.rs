@@ -109,6 +109,33 @@ pub enum Overlap {
 /// The caller is expected to have tested bounding circles already; this function rejects most
 /// remaining separated pairs with three cheap separating-axis tests (see the module docs).
 pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
+    if a.is_empty() || b.is_empty() {
+        return Overlap::Separate;
+    }
+    overlap_with_hint(a, b, mean(a), mean(b), &mut SupportHint::default())
+}
+
+/// Where the support searches of one pair ended last time: the support vertex of A along
+/// x_B − x_A and of B along the opposite direction. Any value gives the same result (the
+/// searches climb from it to the same vertex a full scan finds), so a hint is pure speed: it
+/// need not be stored with the state, and a stale or reset one costs only a longer climb.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct SupportHint {
+    pub a: u8,
+    pub b: u8,
+}
+
+/// [`overlap_polygon_polygon`] with the direction between the polygons taken from two points
+/// inside them (`inside_a`, `inside_b`, e.g. their centres of mass, m) and the support searches
+/// started from `hint` (updated). The result is a pure function of `a`, `b`, `inside_a` and
+/// `inside_b`; the hint changes only the time it takes.
+pub fn overlap_with_hint(
+    a: &[Vec2],
+    b: &[Vec2],
+    inside_a: Vec2,
+    inside_b: Vec2,
+    hint: &mut SupportHint,
+) -> Overlap {
     let n = a.len();
     let m = b.len();
     debug_assert!((3..=MAX_VERTICES).contains(&n), "polygon A has {n} corners");
@@ -117,16 +144,18 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
         return Overlap::Separate;
     }
 
-    let ca = mean(a);
-    let cb = mean(b);
-    let u = cb - ca;
-    let (ia, reach_a) = facing_edge(a, u);
-    let (jb, reach_b) = facing_edge(b, -u);
+    let u = inside_b - inside_a;
+    let (ka, reach_a) = support(a, u, usize::from(hint.a));
+    let (kb, reach_b) = support(b, -u, usize::from(hint.b));
+    // Both below MAX_VERTICES ≤ 32.
+    *hint = SupportHint { a: ka as u8, b: kb as u8 };
     // The line of centres is a candidate separating axis too, and it comes for free: the
     // polygons' extents along it are the support values just found.
     if reach_a + reach_b < 0.0 {
         return Overlap::Separate;
     }
+    let ia = facing_edge(a, u, ka);
+    let jb = facing_edge(b, -u, kb);
 
     // B's corners against the line of A's facing edge: separation test, and the set of B's
     // edges that can cut the result (those with an end strictly inside).
@@ -142,15 +171,23 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
     // bit j: edge j (corner j → corner j+1) has an end strictly inside
     let mut cutting = b_inside | (b_inside >> 1) | ((b_inside & 1) << (m - 1));
 
-    // A's corners against the line of B's facing edge: separation test and first clip.
+    // A's corners against the line of B's facing edge: separation test and first clip, from
+    // the same signed distances.
     let pb = b[jb];
     let eb = b[next(jb, m)] - pb;
-    if !a.iter().any(|v| cross(eb, v - pb) > 0.0) {
+    let mut side = Distances::new();
+    let mut any_inside = false;
+    for (d, v) in side.slots().iter_mut().zip(a) {
+        let dv = cross(eb, v - pb);
+        d.write(dv);
+        any_inside |= dv > 0.0;
+    }
+    if !any_inside {
         return Overlap::Separate;
     }
     let mut ring1 = Buffer::new();
     let mut ring2 = Buffer::new();
-    clip::<true>(a, 0, pb, eb, &mut ring1);
+    clip::<true>(a, side.filled(n), 0, &mut ring1);
     let mut src = &mut ring1;
     let mut dst = &mut ring2;
 
@@ -160,12 +197,14 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
         cutting &= cutting - 1;
         let p = b[j];
         let e = b[next(j, m)] - p;
+        let len = src.len;
         let mut d_min = f64::INFINITY;
         let mut d_max = f64::NEG_INFINITY;
-        for v in src.as_slice() {
-            let d = cross(e, v - p);
-            d_min = d_min.min(d);
-            d_max = d_max.max(d);
+        for (d, v) in side.slots().iter_mut().zip(src.as_slice()) {
+            let dv = cross(e, v - p);
+            d.write(dv);
+            d_min = d_min.min(dv);
+            d_max = d_max.max(dv);
         }
         if d_min >= 0.0 {
             continue; // nothing outside this edge
@@ -173,7 +212,7 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
         if d_max <= 0.0 || d_max.is_nan() {
             return Overlap::Separate;
         }
-        clip::<false>(src.as_slice(), src.on_a, p, e, dst);
+        clip::<false>(src.as_slice(), side.filled(len), src.on_a, dst);
         std::mem::swap(&mut src, &mut dst);
     }
     finish(src.as_slice(), src.on_a)
@@ -214,6 +253,31 @@ impl Buffer {
     }
 }
 
+/// Signed distances of a polygon's vertices to a clip line, in an uninitialised stack buffer
+/// (zeroing it cost more than filling it).
+struct Distances([MaybeUninit<f64>; CAP]);
+
+impl Distances {
+    #[inline(always)]
+    fn new() -> Self {
+        Self([const { MaybeUninit::uninit() }; CAP])
+    }
+
+    #[inline(always)]
+    fn slots(&mut self) -> &mut [MaybeUninit<f64>; CAP] {
+        &mut self.0
+    }
+
+    /// The first `len` distances; the caller has just written them through [`Self::slots`].
+    #[inline(always)]
+    fn filled(&self, len: usize) -> &[f64] {
+        assert!(len <= CAP);
+        // SAFETY: `len ≤ CAP`; both callers zip the slots with a polygon of `len` vertices
+        // (≤ CAP: a Buffer or a checked input polygon) and write each of those slots first.
+        unsafe { std::slice::from_raw_parts(self.0.as_ptr().cast::<f64>(), len) }
+    }
+}
+
 const ORIGIN: Vec2 = Vec2::new(0.0, 0.0);
 
 #[inline(always)]
@@ -230,22 +294,68 @@ fn mean(v: &[Vec2]) -> Vec2 {
     v.iter().fold(ORIGIN, |s, p| s + p) / v.len() as f64
 }
 
-/// Index j of the edge v[j] → v[j+1] whose outward unit normal has the largest component along
-/// `dir` (one of the two edges at the support vertex in direction `dir`), and the support
-/// value max v·dir.
 #[inline(always)]
-fn facing_edge(v: &[Vec2], dir: Vec2) -> (usize, f64) {
+fn prev(i: usize, n: usize) -> usize {
+    if i == 0 {
+        n - 1
+    } else {
+        i - 1
+    }
+}
+
+/// Support vertex of `v` along `dir` and the support value max v·dir, found by climbing from
+/// corner `start` (any index; out of range means 0). The result is exactly a full scan's: the
+/// first index, in 0..n order, whose projection is the maximum. For a strictly convex polygon
+/// the projections rise and fall once around the boundary, so a corner strictly higher than
+/// both neighbours is the maximum; any exact tie with a neighbour falls back to the scan.
+#[inline(always)]
+fn support(v: &[Vec2], dir: Vec2, start: usize) -> (usize, f64) {
     let n = v.len();
+    let mut k = if start < n { start } else { 0 };
+    let mut best = v[k].dot(&dir);
+    // Climb forward while strictly rising, then backward (at most n steps each: strictly
+    // rising values cannot cycle, even for input that is not convex). The projections of k's
+    // neighbours are kept for the tie test below.
+    let mut s_next = best;
+    for _ in 0..n {
+        let f = next(k, n);
+        s_next = v[f].dot(&dir);
+        if s_next <= best {
+            break;
+        }
+        (k, best) = (f, s_next);
+    }
+    let mut s_prev = best;
+    for _ in 0..n {
+        let b = prev(k, n);
+        s_prev = v[b].dot(&dir);
+        if s_prev <= best {
+            break;
+        }
+        (s_next, k, best) = (best, b, s_prev);
+    }
+    if s_prev != best && s_next != best {
+        return (k, best); // the usual case: a single support corner
+    }
+    // An exact tie with a neighbour (an edge exactly perpendicular to `dir`, or collinear
+    // corners, where the climb can even stall at a minimum): a full scan decides.
     let mut k = 0;
     let mut best = v[0].dot(&dir);
     for (i, w) in v.iter().enumerate().skip(1) {
         let s = w.dot(&dir);
         if s > best {
-            best = s;
-            k = i;
+            (k, best) = (i, s);
         }
     }
-    let before = if k == 0 { n - 1 } else { k - 1 };
+    (k, best)
+}
+
+/// Index j of the edge v[j] → v[j+1] whose outward unit normal has the largest component along
+/// `dir`, of the two edges at the support vertex `k` in direction `dir`.
+#[inline(always)]
+fn facing_edge(v: &[Vec2], dir: Vec2, k: usize) -> usize {
+    let n = v.len();
+    let before = prev(k, n);
     let after = next(k, n);
     // Outward normal of a counter-clockwise edge e is (e.y, −e.x); its component along dir is
     // dir × e. Compare s0/|e0| with s1/|e1| without a square root or a division.
@@ -253,27 +363,26 @@ fn facing_edge(v: &[Vec2], dir: Vec2) -> (usize, f64) {
     let e1 = v[after] - v[k];
     let s0 = cross(dir, e0);
     let s1 = cross(dir, e1);
-    let edge = if s0 * s0.abs() * e1.norm_squared() > s1 * s1.abs() * e0.norm_squared() {
+    if s0 * s0.abs() * e1.norm_squared() > s1 * s1.abs() * e0.norm_squared() {
         before
     } else {
         k
-    };
-    (edge, best)
+    }
 }
 
-/// One Sutherland–Hodgman step: replaces `dst` by the part of `src` on the inner (left) side
-/// of the directed line through `p` along `e` (a vertex exactly on the line counts as inside).
-/// Bit k of `src_on_a` says whether the edge arriving at src[k] lies on ∂A (`SRC_IS_A`: all of
-/// them, `src` is A itself); new edges along the line are not on ∂A.
+/// One Sutherland–Hodgman step: replaces `dst` by the part of `src` on the inner side of a
+/// line, given each vertex's signed distance `side[k]` to it (times the line's length; ≥ 0 is
+/// inside, so a vertex exactly on the line counts as inside). Bit k of `src_on_a` says whether
+/// the edge arriving at src[k] lies on ∂A (`SRC_IS_A`: all of them, `src` is A itself); new
+/// edges along the line are not on ∂A.
 #[inline(always)]
-fn clip<const SRC_IS_A: bool>(src: &[Vec2], src_on_a: u64, p: Vec2, e: Vec2, dst: &mut Buffer) {
+fn clip<const SRC_IS_A: bool>(src: &[Vec2], side: &[f64], src_on_a: u64, dst: &mut Buffer) {
     dst.len = 0;
     dst.on_a = 0;
     let n = src.len();
     let mut u = src[n - 1];
-    let mut du = cross(e, u - p);
-    for (k, &w) in src.iter().enumerate() {
-        let dw = cross(e, w - p);
+    let mut du = side[n - 1];
+    for (k, (&w, &dw)) in src.iter().zip(side).enumerate() {
         let edge_on_a = SRC_IS_A || (src_on_a >> k) & 1 == 1;
         if du >= 0.0 {
             if dw >= 0.0 {
@@ -369,4 +478,122 @@ fn farthest_switches(pts: &[Vec2], switches: u64) -> (usize, usize) {
         }
     }
     best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::random_polygon;
+    use crate::math::vec2;
+    use crate::model::params::ShapeParams;
+    use crate::model::rng::SimRng;
+
+    /// The reference: first index of the maximal projection, by a full scan.
+    fn scan(v: &[Vec2], dir: Vec2) -> (usize, f64) {
+        let mut k = 0;
+        for i in 1..v.len() {
+            if v[i].dot(&dir) > v[k].dot(&dir) {
+                k = i;
+            }
+        }
+        (k, v[k].dot(&dir))
+    }
+
+    #[test]
+    fn support_climbs_to_the_full_scan_answer_from_every_start() {
+        let mut rng = SimRng::from_seed_u64(3);
+        let shape = ShapeParams::default();
+        for _ in 0..300 {
+            let poly = random_polygon(&mut rng, &shape);
+            let angle = rng.uniform_in(0.0, std::f64::consts::TAU);
+            let dir = vec2(angle.cos(), angle.sin());
+            for start in 0..poly.len() + 2 {
+                assert_eq!(support(&poly, dir, start), scan(&poly, dir), "start {start}");
+            }
+        }
+    }
+
+    #[test]
+    fn support_breaks_exact_ties_like_a_scan() {
+        // Axis-aligned square and a rectangle with a collinear extra corner: edges exactly
+        // perpendicular to the direction, including a run that wraps past the last corner.
+        let square = [vec2(0.0, 0.0), vec2(1.0, 0.0), vec2(1.0, 1.0), vec2(0.0, 1.0)];
+        let strip = [
+            vec2(0.0, 0.0),
+            vec2(2.0, 0.0),
+            vec2(2.0, 1.0),
+            vec2(1.0, 1.0),
+            vec2(0.0, 1.0),
+            vec2(0.0, 0.5),
+        ];
+        for poly in [&square[..], &strip[..]] {
+            for dir in [vec2(1.0, 0.0), vec2(0.0, 1.0), vec2(-1.0, 0.0), vec2(0.0, -1.0)] {
+                for start in 0..poly.len() {
+                    assert_eq!(support(poly, dir, start), scan(poly, dir), "{dir:?} from {start}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_result_does_not_depend_on_the_hint() {
+        let mut rng = SimRng::from_seed_u64(5);
+        let shape = ShapeParams::default();
+        let mut touching = 0;
+        for _ in 0..400 {
+            let a = random_polygon(&mut rng, &shape);
+            let b0 = random_polygon(&mut rng, &shape);
+            let angle = rng.uniform_in(0.0, std::f64::consts::TAU);
+            let shift = vec2(angle.cos(), angle.sin()) * rng.uniform_in(0.5, 1.0) * 6.8e-3;
+            let b: Vec<Vec2> = b0.iter().map(|v| v + shift).collect();
+            let reference =
+                overlap_with_hint(&a, &b, vec2(0.0, 0.0), shift, &mut SupportHint::default());
+            touching += usize::from(matches!(reference, Overlap::Overlapping(_)));
+            for ha in 0..a.len() as u8 {
+                for hb in 0..b.len() as u8 {
+                    let mut hint = SupportHint { a: ha, b: hb };
+                    let got = overlap_with_hint(&a, &b, vec2(0.0, 0.0), shift, &mut hint);
+                    // Bit for bit: same variant, same area, centroid and crossings.
+                    assert_eq!(format!("{got:?}"), format!("{reference:?}"));
+                }
+            }
+        }
+        assert!(touching > 50, "only {touching} of 400 pairs overlap: the test sees too few");
+    }
+
+    #[test]
+    fn the_direction_between_the_polygons_changes_the_overlap_only_by_round_off() {
+        // The engine takes the direction from the centres of mass, the plain function from the
+        // vertex means: the facing edges, and so the clipping order, may differ, the geometry
+        // may not.
+        let mut rng = SimRng::from_seed_u64(9);
+        let shape = ShapeParams::default();
+        let (mut compared, mut worst) = (0, 0.0_f64);
+        for _ in 0..4000 {
+            let a = random_polygon(&mut rng, &shape); // centroid at the origin
+            let b0 = random_polygon(&mut rng, &shape);
+            let angle = rng.uniform_in(0.0, std::f64::consts::TAU);
+            let shift = vec2(0.3, 0.1) + vec2(angle.cos(), angle.sin()) * 6.0e-3;
+            let a: Vec<Vec2> = a.iter().map(|v| v + vec2(0.3, 0.1)).collect();
+            let b: Vec<Vec2> = b0.iter().map(|v| v + shift).collect();
+            let by_means = overlap_polygon_polygon(&a, &b);
+            let by_centres =
+                overlap_with_hint(&a, &b, vec2(0.3, 0.1), shift, &mut SupportHint::default());
+            match (by_means, by_centres) {
+                (Overlap::Overlapping(g), Overlap::Overlapping(h)) => {
+                    compared += 1;
+                    let scale = 6.8e-3;
+                    worst = worst
+                        .max((g.area - h.area).abs() / g.area)
+                        .max((g.c1 - h.c1).norm() / scale)
+                        .max((g.c2 - h.c2).norm() / scale)
+                        .max((g.centroid - h.centroid).norm() / scale);
+                }
+                (g, h) => assert_eq!(g, h),
+            }
+        }
+        assert!(compared > 1000, "only {compared} overlapping pairs");
+        eprintln!("{compared} overlapping pairs, largest relative difference {worst:e}");
+        assert!(worst < 1e-9, "largest relative difference {worst:e}");
+    }
 }
