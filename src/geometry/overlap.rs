@@ -115,14 +115,38 @@ pub fn overlap_polygon_polygon(a: &[Vec2], b: &[Vec2]) -> Overlap {
     overlap_with_hint(a, b, mean(a), mean(b), &mut SupportHint::default())
 }
 
-/// Where the support searches of one pair ended last time: the support vertex of A along
-/// x_B − x_A and of B along the opposite direction. Any value gives the same result (the
-/// searches climb from it to the same vertex a full scan finds), so a hint is pure speed: it
-/// need not be stored with the state, and a stale or reset one costs only a longer climb.
+/// What the narrow phase of one pair found last time: where its support searches ended (the
+/// support vertex of A along x_B − x_A and of B along the opposite direction) and, for a pair
+/// found apart, the edge that separated it. Any value gives the same result (the searches climb
+/// from it to the same vertex a full scan finds; a remembered edge is trusted only where it
+/// still separates the polygons by a clear margin, and then every path answers `Separate`), so
+/// a hint is pure speed: it need not be stored with the state, and a stale or reset one costs
+/// only a longer search.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct SupportHint {
     pub a: u8,
     pub b: u8,
+    /// 0: none; 1 + k: edge k of A (corner k → k + 1); 1 + MAX_VERTICES + k: edge k of B.
+    pub separating: u8,
+}
+
+/// Smallest clearance, m, at which a remembered separating edge is trusted without the full
+/// test: far above the round-off of world coordinates (≈ 1e-16 m near the origin), far below
+/// any overlap the contact law resolves.
+const SEPARATION_MARGIN: f64 = 1e-12;
+
+/// True when every corner of `other` lies beyond the line of edge `k` of `poly` by more than
+/// [`SEPARATION_MARGIN`]: the polygons are then disjoint.
+#[inline(always)]
+fn edge_separates(poly: &[Vec2], k: usize, other: &[Vec2]) -> bool {
+    if k >= poly.len() {
+        return false;
+    }
+    let p = poly[k];
+    let e = poly[next(k, poly.len())] - p;
+    // cross(e, v − p) is |e| times the signed distance; |e.x| + |e.y| ≥ |e|.
+    let limit = -SEPARATION_MARGIN * (e.x.abs() + e.y.abs());
+    other.iter().all(|v| cross(e, v - p) < limit)
 }
 
 /// [`overlap_polygon_polygon`] with the direction between the polygons taken from two points
@@ -144,11 +168,25 @@ pub fn overlap_with_hint(
         return Overlap::Separate;
     }
 
+    // A pair that was apart is most often still apart, behind the same edge.
+    let sep = usize::from(hint.separating);
+    if sep > 0 {
+        let separated = if sep <= MAX_VERTICES {
+            edge_separates(a, sep - 1, b)
+        } else {
+            edge_separates(b, sep - 1 - MAX_VERTICES, a)
+        };
+        if separated {
+            return Overlap::Separate;
+        }
+        hint.separating = 0;
+    }
+
     let u = inside_b - inside_a;
     let (ka, reach_a) = support(a, u, usize::from(hint.a));
     let (kb, reach_b) = support(b, -u, usize::from(hint.b));
     // Both below MAX_VERTICES ≤ 32.
-    *hint = SupportHint { a: ka as u8, b: kb as u8 };
+    (hint.a, hint.b) = (ka as u8, kb as u8);
     // The line of centres is a candidate separating axis too, and it comes for free: the
     // polygons' extents along it are the support values just found.
     if reach_a + reach_b < 0.0 {
@@ -166,6 +204,7 @@ pub fn overlap_with_hint(
         b_inside |= u32::from(cross(ea, v - pa) > 0.0) << k;
     }
     if b_inside == 0 {
+        hint.separating = (1 + ia) as u8;
         return Overlap::Separate;
     }
     // bit j: edge j (corner j → corner j+1) has an end strictly inside
@@ -183,6 +222,7 @@ pub fn overlap_with_hint(
         any_inside |= dv > 0.0;
     }
     if !any_inside {
+        hint.separating = (1 + MAX_VERTICES + jb) as u8;
         return Overlap::Separate;
     }
     let mut ring1 = Buffer::new();
@@ -551,10 +591,14 @@ mod tests {
             touching += usize::from(matches!(reference, Overlap::Overlapping(_)));
             for ha in 0..a.len() as u8 {
                 for hb in 0..b.len() as u8 {
-                    let mut hint = SupportHint { a: ha, b: hb };
-                    let got = overlap_with_hint(&a, &b, vec2(0.0, 0.0), shift, &mut hint);
-                    // Bit for bit: same variant, same area, centroid and crossings.
-                    assert_eq!(format!("{got:?}"), format!("{reference:?}"));
+                    // Every remembered separating edge too, of either polygon, right or wrong.
+                    let edges = (0..a.len()).chain(MAX_VERTICES..MAX_VERTICES + b.len());
+                    for separating in std::iter::once(0).chain(edges.map(|e| e as u8 + 1)) {
+                        let mut hint = SupportHint { a: ha, b: hb, separating };
+                        let got = overlap_with_hint(&a, &b, vec2(0.0, 0.0), shift, &mut hint);
+                        // Bit for bit: same variant, same area, centroid and crossings.
+                        assert_eq!(format!("{got:?}"), format!("{reference:?}"));
+                    }
                 }
             }
         }
