@@ -11,6 +11,10 @@
 //! different pairs so that branch prediction sees realistic variety; the reported time is per
 //! pair. Run with `cargo bench --bench narrow_phase`.
 
+// Test inputs and oracles may use the platform's transcendental functions (clippy.toml keeps
+// them out of the simulation path only).
+#![allow(clippy::disallowed_methods)]
+
 use std::f64::consts::TAU;
 use std::hint::black_box;
 

@@ -161,7 +161,7 @@ pub fn build_settled_heap(
     let polygons: Vec<Vec<Vec2>> = (0..n).map(|_| random_polygon(&mut rng, &shape)).collect();
     let radii: Vec<f64> =
         polygons.iter().map(|p| p.iter().map(|v| v.norm()).fold(0.0, f64::max)).collect();
-    let slope = 20f64.to_radians().tan();
+    let slope = crate::math::tan(20f64.to_radians());
     // Half-width of the base row so that the heap holds n polygons: area of a triangle of
     // half-width X and height X·slope is X²·slope, at a packing of about 0.65 circle-lattice.
     let circle_area = std::f64::consts::PI * (0.55 * d).powi(2);
@@ -182,8 +182,10 @@ pub fn build_settled_heap(
     add_floor(&mut sim, &mut rng, &shape, floor_width)?;
     for (poly, pos) in polygons.iter().zip(&positions) {
         let angle = rng.uniform_in(0.0, std::f64::consts::TAU);
-        let rotated: Vec<Vec2> =
-            poly.iter().map(|v| crate::math::rotate(*v, angle.cos(), angle.sin())).collect();
+        let rotated: Vec<Vec2> = poly
+            .iter()
+            .map(|v| crate::math::rotate(*v, crate::math::cos(angle), crate::math::sin(angle)))
+            .collect();
         sim.add_particle(&rotated, *pos, 0.0, Vec2::zeros(), 0.0, false)?;
     }
     let mass_mean: f64 = sim

@@ -77,7 +77,7 @@ mod tests {
             let accel = [-a[0], 0.0, 0.0];
             correct([a, b, c, d, e, f], accel, 0.5 * dt * dt);
         }
-        (r[0][0] - (steps as f64 * dt).cos()).abs()
+        (r[0][0] - crate::math::cos(steps as f64 * dt)).abs()
     }
 
     #[test]
@@ -89,8 +89,8 @@ mod tests {
         let e1 = oscillator_error(0.02, t);
         let e2 = oscillator_error(0.01, t);
         let e3 = oscillator_error(0.005, t);
-        let p1 = (e1 / e2).log2();
-        let p2 = (e2 / e3).log2();
+        let p1 = crate::math::log2(e1 / e2);
+        let p2 = crate::math::log2(e2 / e3);
         assert!(e1 < 1e-5, "error at dt=0.02 too large: {e1:e}");
         assert!(
             p1 > 4.5 && p2 > 4.5,

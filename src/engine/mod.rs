@@ -456,7 +456,7 @@ impl Simulation {
                 }
                 let (q, v) = (rows[0][dk], rows[1][dk]);
                 *vel = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
-                let (sin, cos) = q[2].sin_cos();
+                let (sin, cos) = crate::math::sin_cos(q[2]);
                 let (a, b) = (offsets[k] as usize, offsets[k + 1] as usize);
                 for (w, l) in world[a - base..b - base].iter_mut().zip(&local[a..b]) {
                     *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
@@ -713,7 +713,7 @@ impl Simulation {
             let q = p.gear[0][k];
             let v = p.gear[1][k];
             velocity.push([v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt]);
-            let (sin, cos) = q[2].sin_cos();
+            let (sin, cos) = crate::math::sin_cos(q[2]);
             for l in p.local_vertices_of(k) {
                 let w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
                 world.push(w);

@@ -8,15 +8,14 @@
 //! and has no two coincident corners.
 //!
 //! Determinism: the random numbers are drawn in one fixed order (see [`random_ellipse_polygon`]),
-//! and the trigonometric functions are evaluated by `sin_cos` below, written with plain IEEE
-//! additions and multiplications, so the same seed gives the same bits on every machine and
-//! with every C library.
+//! and the trigonometric functions are the portable ones of [`crate::math`], so the same seed
+//! gives the same bits on every machine and with every C library.
 
 use std::f64::consts::{PI, TAU};
 
 use super::mass::mass_properties_polygon;
 use super::MAX_VERTICES;
-use crate::math::{vec2, Vec2};
+use crate::math::{sin_cos, vec2, Vec2};
 use crate::model::params::ShapeParams;
 use crate::model::rng::SimRng;
 
@@ -115,80 +114,4 @@ pub fn random_polygon(rng: &mut SimRng, shape: &ShapeParams) -> Vec<Vec2> {
 /// about the centre of mass used by the broad phase. Returns 0 for an empty slice.
 pub fn bounding_radius(v: &[Vec2]) -> f64 {
     v.iter().map(|p| p.norm_squared()).fold(0.0, f64::max).sqrt()
-}
-
-/// (sin x, cos x) from additions and multiplications only, so that the result is bit-identical
-/// on every IEEE-754 machine (the platform `sin`/`cos` may differ in the last bit between C
-/// libraries). Accurate to about one unit in the last place for |x| up to a few hundred; used
-/// here for angles in [0, 5π).
-pub(crate) fn sin_cos(x: f64) -> (f64, f64) {
-    // π/2 split into a 33-bit head (so q·head is exact for |q| < 2²⁰) and a tail (fdlibm's
-    // pio2_1 and pio2_1t).
-    const PIO2_HI: f64 = f64::from_bits(0x3FF9_21FB_5440_0000);
-    const PIO2_LO: f64 = f64::from_bits(0x3DD0_B461_1A62_6331);
-    const TWO_OVER_PI: f64 = 2.0 / PI;
-
-    let q = (x * TWO_OVER_PI).round();
-    let r = (x - q * PIO2_HI) - q * PIO2_LO; // |r| ≤ π/4 (plus a rounding)
-    let (s, c) = sin_cos_reduced(r);
-    // x = r + q·π/2: rotate (sin r, cos r) by q quarter turns.
-    match (q as i64).rem_euclid(4) {
-        0 => (s, c),
-        1 => (c, -s),
-        2 => (-s, -c),
-        _ => (-c, s),
-    }
-}
-
-/// Taylor series of sin and cos on |r| ≤ π/4, truncated where the next term is below 1e-19.
-fn sin_cos_reduced(r: f64) -> (f64, f64) {
-    // 1/k! for k = 2..=18; every k! up to 18! is exact in f64, so each constant is rounded once.
-    const F2: f64 = 2.0;
-    const F3: f64 = F2 * 3.0;
-    const F4: f64 = F3 * 4.0;
-    const F5: f64 = F4 * 5.0;
-    const F6: f64 = F5 * 6.0;
-    const F7: f64 = F6 * 7.0;
-    const F8: f64 = F7 * 8.0;
-    const F9: f64 = F8 * 9.0;
-    const F10: f64 = F9 * 10.0;
-    const F11: f64 = F10 * 11.0;
-    const F12: f64 = F11 * 12.0;
-    const F13: f64 = F12 * 13.0;
-    const F14: f64 = F13 * 14.0;
-    const F15: f64 = F14 * 15.0;
-    const F16: f64 = F15 * 16.0;
-    const F17: f64 = F16 * 17.0;
-    const F18: f64 = F17 * 18.0;
-
-    let z = r * r;
-    let sin_tail = -1.0 / F3
-        + z * (1.0 / F5
-            + z * (-1.0 / F7
-                + z * (1.0 / F9
-                    + z * (-1.0 / F11 + z * (1.0 / F13 + z * (-1.0 / F15 + z * (1.0 / F17)))))));
-    let cos_tail = -1.0 / F2
-        + z * (1.0 / F4
-            + z * (-1.0 / F6
-                + z * (1.0 / F8
-                    + z * (-1.0 / F10
-                        + z * (1.0 / F12
-                            + z * (-1.0 / F14 + z * (1.0 / F16 + z * (-1.0 / F18))))))));
-    (r + r * z * sin_tail, 1.0 + z * cos_tail)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn portable_sin_cos_matches_the_platform_to_a_few_ulp() {
-        let mut worst: f64 = 0.0;
-        for k in 0..20_000 {
-            let x = 5.0 * PI * k as f64 / 20_000.0 + 1e-7 * (k % 7) as f64;
-            let (s, c) = sin_cos(x);
-            worst = worst.max((s - x.sin()).abs()).max((c - x.cos()).abs());
-        }
-        assert!(worst < 4.0 * f64::EPSILON, "worst deviation {worst:e}");
-    }
 }

@@ -78,7 +78,8 @@ impl Particles {
         self.inertia.push(inertia);
         self.inv_mass.push(if fixed { 0.0 } else { 1.0 / mass });
         self.inv_inertia.push(if fixed { 0.0 } else { 1.0 / inertia });
-        let radius = local_vertices.iter().map(|v| v[0].hypot(v[1])).fold(0.0, f64::max);
+        let radius =
+            local_vertices.iter().map(|v| crate::math::hypot(v[0], v[1])).fold(0.0, f64::max);
         self.radius.push(radius);
         self.local_vertices.extend_from_slice(local_vertices);
         self.vertex_offsets.push(self.local_vertices.len() as u32);

@@ -18,7 +18,10 @@ use crate::store::CheckpointStore;
 
 /// Version of the checkpoint payload layout.
 const CHECKPOINT_VERSION: u32 = 1;
-/// Steps between checks of the rest criterion, the cancel flag and the checkpoint clock.
+/// Steps between checks of the rest criterion, the cancel flag and the checkpoint clock. Rest
+/// is sampled: SPEC §5's "below the threshold for a continuous hold time" means at every
+/// sample over the hold time, so motion that starts and dies out between two samples is not
+/// seen (see the README, *Model choices*).
 const CHECK_EVERY: u64 = 100;
 /// Steps between removals of particles that fell off the floor.
 const REMOVE_EVERY: u64 = 1000;
@@ -91,6 +94,10 @@ pub struct JobControl<'a> {
     /// When set, the job writes a checkpoint and returns [`JobError::Cancelled`].
     pub cancel: &'a AtomicBool,
     pub progress: &'a mut dyn FnMut(&Progress),
+    /// Receives each warning as soon as it arises (all of them are also in
+    /// [`JobOutput::warnings`]): a damaged checkpoint replaced by the previous one, a time
+    /// step close to the stability limit.
+    pub warn: &'a mut dyn FnMut(&str),
     pub sink: &'a mut dyn StateSink,
     /// Tests only: stop with [`JobError::Aborted`] at this step without a checkpoint, as a
     /// SIGKILL would.
@@ -164,8 +171,7 @@ pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobErro
         integrator: spec.integrator.clone(),
         drag_rate: 0.0,
     };
-    let mut warnings = Vec::new();
-    check_time_step(spec, &mut warnings)?;
+    let mut warnings: Vec<String> = check_time_step(spec)?.into_iter().collect();
 
     let resumed = match ctl.checkpoints {
         Some(store) => match store.load() {
@@ -198,6 +204,7 @@ pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobErro
     let mut run = match resumed {
         Some(c) => Runner {
             sim: Simulation::new(c.sim, params.clone(), ctl.threads),
+            retired: Retired::default(),
             rng: SimRng::from_state(&c.rng),
             stage: c.stage,
             pre: c.pre,
@@ -214,6 +221,7 @@ pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobErro
             add_floor(&mut sim, &mut rng, &spec.shapes, floor_width)?;
             Runner {
                 sim,
+                retired: Retired::default(),
                 rng,
                 stage: Stage::Pouring(PourState::default()),
                 pre: None,
@@ -224,48 +232,91 @@ pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobErro
             }
         }
     };
-    let steps_before = run.sim.state_view().steps;
-    run.drive(ctl)?;
-    warnings.extend(run.sim.warnings.iter().cloned());
+    run.retired.segment_start = run.sim.state_view().steps;
+    for w in &warnings {
+        (ctl.warn)(w);
+    }
+    let mut ctl = ctl;
+    let result = run.drive(&mut ctl);
+    // The simulation of the last target (or of the whole job, with one target) is counted
+    // like those before it, so the totals cover every simulation of this process.
+    let told = run.retired.warnings.len();
+    run.retired.absorb(&run.sim, 0);
+    for w in &run.retired.warnings[told..] {
+        (ctl.warn)(w);
+    }
+    result?;
+    warnings.append(&mut run.retired.warnings);
     Ok(JobOutput {
         resumed_from,
         warnings,
-        stage_times: run.sim.times,
-        steps: run.sim.state_view().steps - steps_before,
+        stage_times: run.retired.times,
+        steps: run.retired.steps,
         wall_seconds: wall.elapsed().as_secs_f64(),
     })
 }
 
+/// What the simulations a job has replaced did in this process: each relaxation target starts
+/// afresh from the pre state with a new [`Simulation`], whose step counter goes back to the pre
+/// state's, so steps, warnings and stage times are summed here as each one is replaced.
+#[derive(Debug, Default)]
+struct Retired {
+    /// Steps taken by the replaced simulations.
+    steps: u64,
+    warnings: Vec<String>,
+    times: StageTimes,
+    /// Step counter of the current simulation when this process started driving it.
+    segment_start: u64,
+}
+
+impl Retired {
+    /// Adds what `sim` did since [`Retired::segment_start`]; the next simulation starts at
+    /// `next_start` steps.
+    fn absorb(&mut self, sim: &Simulation, next_start: u64) {
+        self.steps += sim.state_view().steps.saturating_sub(self.segment_start);
+        self.warnings.extend(sim.warnings.iter().cloned());
+        let (t, s) = (&mut self.times, &sim.times);
+        t.predict += s.predict;
+        t.broad_phase += s.broad_phase;
+        t.narrow_phase += s.narrow_phase;
+        t.correct += s.correct;
+        self.segment_start = next_start;
+    }
+}
+
 /// Fails early when Δt is unstable for the smallest particle the shape distribution can make
-/// (a regular polygon with the fewest corners in the smallest circle, less 25 % for jitter).
-fn check_time_step(spec: &JobSpec, warnings: &mut Vec<String>) -> Result<(), JobError> {
+/// (a regular polygon with the fewest corners in the smallest circle, less 25 % for jitter);
+/// returns a warning when Δt exceeds T_min/20. `study validate` makes the same check, so a
+/// manifest that passes it never fails here.
+pub fn check_time_step(spec: &JobSpec) -> Result<Option<String>, EngineError> {
     let s = &spec.shapes;
     let r = 0.5 * (1.0 - s.polydispersity) * s.mean_diameter;
     let n = s.min_corners as f64;
-    let area = 0.75 * 0.5 * n * r * r * (std::f64::consts::TAU / n).sin();
+    let area = 0.75 * 0.5 * n * r * r * crate::math::sin(std::f64::consts::TAU / n);
     let mass = spec.material.density * area;
     let period = std::f64::consts::TAU * (mass / (2.0 * spec.material.youngs_modulus)).sqrt();
     let dt = spec.integrator.dt;
-    if dt > period / 10.0 {
+    // A NaN period (from parameters `study validate` refuses) fails too.
+    if dt > period / 10.0 || period.is_nan() {
         return Err(EngineError::UnstableTimeStep {
             dt,
             limit: period / 10.0,
             warn: period / 20.0,
             mass,
-        }
-        .into());
+        });
     }
-    if dt > period / 20.0 {
-        warnings.push(format!(
+    Ok((dt > period / 20.0).then(|| {
+        format!(
             "time step {dt:e} s exceeds T_min/20 = {:e} s for the smallest particles",
             period / 20.0
-        ));
-    }
-    Ok(())
+        )
+    }))
 }
 
 struct Runner<'s> {
     sim: Simulation,
+    /// Totals of the simulations replaced so far (one per earlier relaxation target).
+    retired: Retired,
     rng: SimRng,
     stage: Stage,
     pre: Option<SimState>,
@@ -344,7 +395,7 @@ impl Runner<'_> {
         }
     }
 
-    fn drive(&mut self, mut ctl: JobControl<'_>) -> Result<(), JobError> {
+    fn drive(&mut self, ctl: &mut JobControl<'_>) -> Result<(), JobError> {
         let spec = self.spec;
         let dt = spec.integrator.dt;
         let interval = attempt_interval(spec);
@@ -353,7 +404,7 @@ impl Runner<'_> {
         let rest_limit_steps = (spec.rest.max_time / dt).round() as u64;
         let ramp_steps = ((spec.relaxation.ramp_time / dt).round() as u64).max(1);
         let mut last_checkpoint = Instant::now();
-        self.checkpoint(&ctl)?;
+        self.checkpoint(ctl)?;
         loop {
             let step = self.sim.state_view().steps;
             // Checkpoints are taken here, before this step's hooks, so that a resumed run starts
@@ -363,11 +414,11 @@ impl Runner<'_> {
             }
             if step % CHECK_EVERY == 0 {
                 if ctl.cancel.load(Ordering::Relaxed) {
-                    self.checkpoint(&ctl)?;
+                    self.checkpoint(ctl)?;
                     return Err(JobError::Cancelled { time: self.sim.state_view().time });
                 }
                 if last_checkpoint.elapsed() >= ctl.checkpoint_interval {
-                    self.checkpoint(&ctl)?;
+                    self.checkpoint(ctl)?;
                     last_checkpoint = Instant::now();
                 }
             }
@@ -379,9 +430,9 @@ impl Runner<'_> {
                             self.sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
                         if present >= spec.particles as usize {
                             self.stage = Stage::Settling { since_step: step, calm_steps: 0 };
-                            self.checkpoint(&ctl)?;
+                            self.checkpoint(ctl)?;
                             last_checkpoint = Instant::now();
-                            self.report(&mut ctl, Phase::Settling, None);
+                            self.report(ctl, Phase::Settling, None);
                             continue;
                         }
                         attempt_insertion(
@@ -411,7 +462,7 @@ impl Runner<'_> {
                     if step % CHECK_EVERY == 0 && step > since {
                         let calm = self.update_calm(calm, spec.gravity);
                         if calm >= hold_steps {
-                            self.record("pre", &mut ctl)?;
+                            self.record("pre", ctl)?;
                             self.pre = Some(self.sim.state().clone());
                             if spec.relaxation.targets.is_empty() {
                                 // A library job without targets ends at the pre state (study
@@ -420,7 +471,7 @@ impl Runner<'_> {
                             } else {
                                 self.start_relaxation(0, step);
                             }
-                            self.checkpoint(&ctl)?;
+                            self.checkpoint(ctl)?;
                             last_checkpoint = Instant::now();
                             continue;
                         }
@@ -449,17 +500,24 @@ impl Runner<'_> {
                             let calm = self.update_calm(calm, g1);
                             if calm >= hold_steps {
                                 let name = spec.relaxation.targets[t].name.clone();
-                                self.record(&name, &mut ctl)?;
+                                self.record(&name, ctl)?;
                                 if t + 1 < spec.relaxation.targets.len() {
                                     let pre = self.pre.clone().expect("pre state recorded");
                                     let pre_step = pre.steps;
-                                    self.sim =
-                                        Simulation::new(pre, self.params.clone(), ctl.threads);
+                                    let done = std::mem::replace(
+                                        &mut self.sim,
+                                        Simulation::new(pre, self.params.clone(), ctl.threads),
+                                    );
+                                    let told = self.retired.warnings.len();
+                                    self.retired.absorb(&done, pre_step);
+                                    for w in &self.retired.warnings[told..] {
+                                        (ctl.warn)(w);
+                                    }
                                     self.start_relaxation(t + 1, pre_step);
                                 } else {
                                     self.stage = Stage::Done;
                                 }
-                                self.checkpoint(&ctl)?;
+                                self.checkpoint(ctl)?;
                                 last_checkpoint = Instant::now();
                                 continue;
                             }
@@ -480,7 +538,7 @@ impl Runner<'_> {
                     }
                 }
                 Stage::Done => {
-                    self.report(&mut ctl, Phase::Done, None);
+                    self.report(ctl, Phase::Done, None);
                     if let Some(store) = ctl.checkpoints {
                         store.clear().map_err(anyhow::Error::from)?;
                     }
@@ -488,7 +546,7 @@ impl Runner<'_> {
                 }
             };
             if step % REPORT_EVERY == 0 {
-                self.report(&mut ctl, phase, target);
+                self.report(ctl, phase, target);
             }
             if step % REMOVE_EVERY == 0 {
                 self.sim.remove_below(removal_level);
@@ -549,7 +607,7 @@ impl Runner<'_> {
             p.id[k],
             q[0],
             q[1],
-            v[0].hypot(v[1]) * inv_dt,
+            crate::math::hypot(v[0], v[1]) * inv_dt,
             v[2].abs() * inv_dt,
             100.0 * energy(k) / total.max(f64::MIN_POSITIVE),
         )

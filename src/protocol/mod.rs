@@ -11,7 +11,8 @@ mod pour;
 mod repose;
 
 pub use job::{
-    run_job, JobControl, JobError, JobOutput, Phase, Progress, RecordedState, StateSink,
+    check_time_step, run_job, JobControl, JobError, JobOutput, Phase, Progress, RecordedState,
+    StateSink,
 };
 pub use repose::{angle_of_repose, AngleOfRepose};
 

@@ -36,8 +36,9 @@ pub struct PourState {
 pub fn default_floor_width(spec: &JobSpec) -> f64 {
     let d = spec.shapes.mean_diameter;
     let particle_area = 0.85 * std::f64::consts::FRAC_PI_4 * d * d;
-    let base =
-        2.0 * (spec.particles as f64 * particle_area / (0.82 * 27f64.to_radians().tan())).sqrt();
+    let base = 2.0
+        * (spec.particles as f64 * particle_area / (0.82 * crate::math::tan(27f64.to_radians())))
+            .sqrt();
     match spec.protocol {
         ProtocolKind::PointSource => 1.5 * base,
         ProtocolKind::LineSource => base,
@@ -65,7 +66,7 @@ pub fn attempt_insertion(
             // Random numbers in a fixed order: polygon, angle, abscissa.
             let poly = random_polygon(rng, &spec.shapes);
             let angle = rng.uniform_in(0.0, std::f64::consts::TAU);
-            let (c, s) = (angle.cos(), angle.sin());
+            let (s, c) = crate::math::sin_cos(angle);
             let local: Vec<[f64; 2]> = poly
                 .iter()
                 .map(|v| {
@@ -73,7 +74,7 @@ pub fn attempt_insertion(
                     [r.x, r.y]
                 })
                 .collect();
-            let radius = local.iter().map(|v| v[0].hypot(v[1])).fold(0.0, f64::max);
+            let radius = local.iter().map(|v| crate::math::hypot(v[0], v[1])).fold(0.0, f64::max);
             let x = match spec.protocol {
                 ProtocolKind::PointSource => rng.uniform_in(-0.5, 0.5) * spec.pour.source_width * d,
                 ProtocolKind::LineSource => {

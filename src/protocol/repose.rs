@@ -45,7 +45,7 @@ pub fn angle_of_repose(p: &ParticleTable, floor_top: f64, column: f64) -> AngleO
         let (sxy, sxx) = points
             .iter()
             .fold((0.0, 0.0), |(a, b), p| (a + (p.0 - mx) * (p.1 - my), b + (p.0 - mx).powi(2)));
-        (sxy / sxx).abs().atan().to_degrees()
+        crate::math::atan((sxy / sxx).abs()).to_degrees()
     };
     // Each flank starts at the outermost column reaching 80 % of the height (so the top 20 %,
     // including a flat or cratered top, is left out) and runs outwards over contiguous columns
@@ -81,7 +81,7 @@ mod tests {
     #[test]
     fn a_staircase_heap_gives_its_slope() {
         let mut p = ParticleTable { vertex_offsets: vec![0], ..Default::default() };
-        let slope = 30f64.to_radians().tan();
+        let slope = crate::math::tan(30f64.to_radians());
         let w = 0.01;
         for col in -40i32..40 {
             let x = (col as f64 + 0.5) * w;

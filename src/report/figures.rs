@@ -270,6 +270,7 @@ fn exponent_for(max_abs: f64) -> i32 {
     if !(max_abs.is_finite() && max_abs > 0.0) {
         return 0;
     }
+    #[allow(clippy::disallowed_methods)] // a tick label's decade, not physics
     let e = max_abs.log10().floor() as i32;
     if (-2..=3).contains(&e) {
         0
@@ -751,6 +752,7 @@ fn pile(fig: &Figure, g: &GroupSummary, state_dir: &Path) -> Result<Vec<u8>> {
                 }
                 let (a, b) = (centre_of(c.i[k])?, centre_of(c.j[k])?);
                 let (ax, ay, bx, by) = (p.x[a], p.y[a], p.x[b], p.y[b]);
+                #[allow(clippy::disallowed_methods)] // arrow length in pixels, not physics
                 let len = (bx - ax).hypot(by - ay);
                 if !len.is_finite() || len <= 0.0 {
                     return None;

@@ -439,7 +439,8 @@ pub fn reducer_script(
          status_rc=$?\n\
          {exe} reduce {manifest} --output {output}\n\
          reduce_rc=$?\n\
-         if [ \"$reduce_rc\" -ne 0 ]; then\n\
+         # 2: some job is not done (the done ones are reduced; study status says which).\n\
+         if [ \"$reduce_rc\" -ne 0 ] && [ \"$reduce_rc\" -ne 2 ]; then\n\
          \x20   echo \"sandpile: study reduce failed (exit $reduce_rc)\" >&2\n\
          \x20   exit \"$reduce_rc\"\n\
          fi\n\

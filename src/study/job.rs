@@ -49,6 +49,9 @@ pub enum JobEvent {
     },
     /// The simulation is over; the analysis runs.
     Analyzing,
+    /// Something the user should know (also recorded in `job.json`): a damaged checkpoint
+    /// replaced by the previous one, a time step close to the limit, a lock taken over.
+    Warning(String),
 }
 
 /// How a job ended in this process.
@@ -228,8 +231,9 @@ fn run_locked(
     let reason = rerun_reason(previous.as_ref());
     let mut record = previous.unwrap_or_else(|| JobRecord::new(ctx.study, job));
     let mut warnings = Vec::new();
-    if let Some(holder) = &lock.recovered_from {
-        warnings.push(format!("recovered the stale lock of {holder}"));
+    if let Some(message) = lock.recovery_message() {
+        events(JobEvent::Warning(message.clone()));
+        warnings.push(message);
     }
     let started = now_rfc3339();
     record.attempts.push(Attempt {
@@ -283,6 +287,13 @@ fn run_locked(
         drop(r);
         events(JobEvent::Progress(p.clone()));
     };
+    // Warnings go to the display as they arise, and into the attempt's record whatever the
+    // outcome.
+    let job_warnings = RefCell::new(Vec::new());
+    let mut warn = |w: &str| {
+        job_warnings.borrow_mut().push(w.to_owned());
+        events(JobEvent::Warning(w.to_owned()));
+    };
     let simulated = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         run_job(
             &job.spec,
@@ -292,6 +303,7 @@ fn run_locked(
                 checkpoint_interval: ctx.checkpoint_interval,
                 cancel: ctx.cancel,
                 progress: &mut progress,
+                warn: &mut warn,
                 sink: &mut sink,
                 abort_at_step: ctx.abort_at_step,
             },
@@ -299,6 +311,7 @@ fn run_locked(
     }));
     let mut record = record.into_inner();
     let attempt_index = record.attempts.len() - 1;
+    record.attempts[attempt_index].warnings.extend(job_warnings.into_inner());
     let finish = |record: &mut JobRecord, status: JobStatus, outcome: String| {
         let now = now_rfc3339();
         record.status = status;
@@ -357,7 +370,6 @@ fn run_locked(
         }
         attempt.steps = Some(out.steps);
         attempt.stage_seconds = Some(stages);
-        attempt.warnings.extend(out.warnings.iter().cloned());
     }
     record.steps += out.steps;
     record.stage_seconds.add(&stages);

@@ -290,13 +290,12 @@ impl JobRecord {
         job_dir.join(JOB_FILE)
     }
 
-    /// Reads `job_dir/job.json`; `Ok(None)` if absent.
+    /// Reads `job_dir/job.json`; `Ok(None)` if absent. A record of another
+    /// [`RECORD_FORMAT`] is an error naming both versions.
     pub fn read(job_dir: &Path) -> anyhow::Result<Option<JobRecord>> {
         let path = Self::path(job_dir);
         match std::fs::read_to_string(&path) {
-            Ok(text) => serde_json::from_str(&text)
-                .map(Some)
-                .map_err(|e| anyhow::anyhow!("{}: unreadable job record: {e}", path.display())),
+            Ok(text) => parse_record(&path, &text, "job record").map(Some),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
             Err(e) => Err(anyhow::anyhow!("cannot read {}: {e}", path.display())),
         }
@@ -372,11 +371,48 @@ pub struct StudyRecord {
 }
 
 impl StudyRecord {
-    /// Reads `output/study.json` if present and readable (an unreadable one, e.g. of an older
-    /// format, is replaced).
+    /// Reads `output/study.json` if present and readable.
     pub fn read(output: &Path) -> Option<StudyRecord> {
-        let text = std::fs::read_to_string(output.join(STUDY_FILE)).ok()?;
-        serde_json::from_str(&text).ok()
+        Self::load(output).ok().flatten()
+    }
+
+    /// Reads `output/study.json`: `Ok(None)` if absent; an error naming the file if it cannot
+    /// be read or parsed, or is of another [`RECORD_FORMAT`].
+    pub fn load(output: &Path) -> anyhow::Result<Option<StudyRecord>> {
+        let path = output.join(STUDY_FILE);
+        match std::fs::read_to_string(&path) {
+            Ok(text) => parse_record(&path, &text, "study record").map(Some),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(anyhow::anyhow!("cannot read {}: {e}", path.display())),
+        }
+    }
+
+    /// Reads `output/study.json` for an update. One that cannot be read is not overwritten
+    /// (it holds the run history): it is renamed to `study.json.unreadable` (`.1`, `.2`, … if
+    /// taken), and the returned note says why and where it went.
+    pub fn load_or_set_aside(
+        output: &Path,
+    ) -> anyhow::Result<(Option<StudyRecord>, Option<String>)> {
+        let error = match Self::load(output) {
+            Ok(record) => return Ok((record, None)),
+            Err(e) => e,
+        };
+        let path = output.join(STUDY_FILE);
+        let mut aside = output.join(format!("{STUDY_FILE}.unreadable"));
+        let mut n = 1;
+        while aside.exists() {
+            aside = output.join(format!("{STUDY_FILE}.unreadable.{n}"));
+            n += 1;
+        }
+        std::fs::rename(&path, &aside).map_err(|e| {
+            anyhow::anyhow!("{error:#}; moving it to {} failed too: {e}", aside.display())
+        })?;
+        let note = format!(
+            "warning: {error:#}; kept it as {} and started a new {STUDY_FILE} (the run history \
+             before now is in the old file)",
+            aside.display()
+        );
+        Ok((None, Some(note)))
     }
 
     /// The record for `plan`, keeping the run history of `previous`.
@@ -426,6 +462,33 @@ impl StudyRecord {
         write_atomic(&output.join(STUDY_FILE), text.as_bytes())?;
         Ok(())
     }
+}
+
+/// Parses a `job.json` or `study.json` text, checking its `format` first so that a record of
+/// another version is reported as such rather than as a missing or unknown field.
+fn parse_record<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    text: &str,
+    what: &str,
+) -> anyhow::Result<T> {
+    let value: serde_json::Value = serde_json::from_str(text)
+        .map_err(|e| anyhow::anyhow!("{}: unreadable {what}: {e}", path.display()))?;
+    match value.get("format").and_then(serde_json::Value::as_u64) {
+        Some(f) if f == u64::from(RECORD_FORMAT) => {}
+        Some(f) => anyhow::bail!(
+            "{}: {what} of format {f}, but this build reads format {RECORD_FORMAT} (written by \
+             {} version of sandpile)",
+            path.display(),
+            if f > u64::from(RECORD_FORMAT) { "a newer" } else { "an older" }
+        ),
+        None => anyhow::bail!(
+            "{}: unreadable {what}: field `format` missing or not a non-negative integer \
+             (expected {RECORD_FORMAT})",
+            path.display()
+        ),
+    }
+    serde_json::from_value(value)
+        .map_err(|e| anyhow::anyhow!("{}: unreadable {what}: {e}", path.display()))
 }
 
 /// A new run record for this process.

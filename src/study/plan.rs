@@ -19,8 +19,9 @@ use serde::Serialize;
 
 use super::manifest::{read_manifest, Group, Manifest, ManifestError, Problem, Section};
 use crate::analysis::{AnalysisError, AnalysisParams};
+use crate::engine::EngineError;
 use crate::protocol::params::GravityTarget;
-use crate::protocol::JobSpec;
+use crate::protocol::{check_time_step, JobSpec};
 
 /// BLAKE3 key-derivation context of job seeds (changing it changes every seed).
 pub const SEED_CONTEXT: &str = "sandpile study job seed v1";
@@ -456,6 +457,24 @@ fn check_spec(spec: &JobSpec, origin: &Origin<'_>, problems: &mut Problems) {
         i.verlet_skin,
     );
     expect(problems, p(Integrator, "ceiling"), positive(i.ceiling), "a ceiling > 0 m", i.ceiling);
+    // The check every job makes before it simulates, made here so that a study cannot fail
+    // later in a queue: Δt against the smallest particle the shape distribution can make.
+    let shapes_ok = positive(s.mean_diameter)
+        && (0.0..1.0).contains(&s.polydispersity)
+        && (3..=MAX_CORNERS).contains(&s.min_corners);
+    if positive(i.dt) && positive(m.density) && positive(m.youngs_modulus) && shapes_ok {
+        if let Err(EngineError::UnstableTimeStep { dt, limit, warn, mass }) = check_time_step(spec)
+        {
+            problems.at(
+                p(Integrator, "dt"),
+                format!(
+                    "expected a time step dt ≤ T_min/10 = {limit:e} s, the stability limit of the \
+                     smallest particle the shapes can make (mass {mass:e} kg, T_min = \
+                     2π·√(m/(2Y)); dt ≤ {warn:e} s recommended), found {dt:e}"
+                ),
+            );
+        }
+    }
 
     let pour = &spec.pour;
     if let Some(w) = pour.floor_width {

@@ -170,6 +170,7 @@ impl Ui {
                     bar.set_message("analysing");
                 }
             }
+            JobEvent::Warning(text) => self.line(&format!("{id} warning: {text}")),
         }
     }
 

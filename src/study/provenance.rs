@@ -57,9 +57,16 @@ fn git_commit_of_source_tree() -> Option<String> {
     Some(if dirty { format!("{commit}-dirty") } else { commit })
 }
 
-/// Name of this host.
+/// Environment variable that replaces the system's host name in locks and records (tests that
+/// simulate a second host; nodes that all report one name).
+pub const HOST_NAME_ENV: &str = "SANDPILE_HOST_NAME";
+
+/// Name of this host: `SANDPILE_HOST_NAME` if set and not empty, else the system's.
 pub fn host_name() -> String {
-    gethostname::gethostname().to_string_lossy().into_owned()
+    match std::env::var(HOST_NAME_ENV) {
+        Ok(name) if !name.trim().is_empty() => name.trim().to_owned(),
+        _ => gethostname::gethostname().to_string_lossy().into_owned(),
+    }
 }
 
 /// The current time as RFC 3339 UTC with milliseconds.

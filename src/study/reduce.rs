@@ -35,10 +35,18 @@ pub struct ReduceReport {
     pub results: Option<String>,
 }
 
+/// Exit status of `study reduce` when some job is not done (the done ones are reduced all the
+/// same); 1 is left to errors, so that a caller (the Slurm reducer) can tell the two apart.
+pub const EXIT_INCOMPLETE: u8 = 2;
+
 impl ReduceReport {
-    /// 0 when every job is done (and the results reduced), 1 otherwise.
+    /// 0 when every job is done (and the results reduced), [`EXIT_INCOMPLETE`] otherwise.
     pub fn exit_code(&self) -> u8 {
-        u8::from(!self.not_done.is_empty())
+        if self.not_done.is_empty() {
+            0
+        } else {
+            EXIT_INCOMPLETE
+        }
     }
 }
 
@@ -99,13 +107,23 @@ impl fmt::Display for ReduceReport {
             }
             return Ok(());
         }
-        write!(
-            f,
-            "study {}: {} of {} jobs not done, nothing reduced:",
-            self.name,
-            self.not_done.len(),
-            self.jobs
-        )?;
+        let done = self.jobs - self.not_done.len();
+        match &self.results {
+            Some(r) => write!(
+                f,
+                "study {}: {} of {} jobs not done; reduced the {done} done jobs: {r}; not done:",
+                self.name,
+                self.not_done.len(),
+                self.jobs
+            )?,
+            None => write!(
+                f,
+                "study {}: {} of {} jobs not done, none done, nothing reduced:",
+                self.name,
+                self.not_done.len(),
+                self.jobs
+            )?,
+        }
         for j in &self.not_done {
             write!(f, "\n  job {} {}: {}", j.index, j.id, j.state)?;
             if !j.note.is_empty() {

@@ -272,13 +272,38 @@ fn move_aside(plan: &Plan, found: &[Superseded]) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Most force-loop threads a job may be given.
+pub const MAX_THREADS_PER_JOB: usize = 1024;
+
+/// Checks a requested number of force-loop threads per job: 1 to [`MAX_THREADS_PER_JOB`],
+/// and a pool of that many threads can be started here (the engine starts one per job).
+pub fn check_threads_per_job(threads: usize) -> anyhow::Result<usize> {
+    if !(1..=MAX_THREADS_PER_JOB).contains(&threads) {
+        anyhow::bail!(
+            "--threads-per-job {threads}: expected 1 to {MAX_THREADS_PER_JOB} force-loop threads \
+             per job (this machine has {} cores)",
+            cores()
+        );
+    }
+    if threads > 1 {
+        rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| {
+            anyhow::anyhow!("--threads-per-job {threads}: cannot start that many threads: {e}")
+        })?;
+    }
+    Ok(threads)
+}
+
 /// Machine cores (1 if unknown).
 pub fn cores() -> usize {
     std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-/// Updates `study.json` under the study lock (several processes may run one study).
-fn update_study_record(plan: &Plan, edit: impl FnOnce(&mut StudyRecord)) -> anyhow::Result<()> {
+/// Updates `study.json` under the study lock (several processes may run one study). Returns
+/// a warning when the previous `study.json` could not be read and was kept aside.
+fn update_study_record(
+    plan: &Plan,
+    edit: impl FnOnce(&mut StudyRecord),
+) -> anyhow::Result<Option<String>> {
     let lock_path = plan.output.join(super::STUDY_LOCK_FILE);
     let lock = fs::OpenOptions::new()
         .create(true)
@@ -288,12 +313,13 @@ fn update_study_record(plan: &Plan, edit: impl FnOnce(&mut StudyRecord)) -> anyh
         .open(&lock_path)
         .with_context(|| format!("opening {}", lock_path.display()))?;
     fs4::FileExt::lock(&lock).with_context(|| format!("locking {}", lock_path.display()))?;
-    let mut record = StudyRecord::for_plan(plan, StudyRecord::read(&plan.output));
+    let (previous, note) = StudyRecord::load_or_set_aside(&plan.output)?;
+    let mut record = StudyRecord::for_plan(plan, previous);
     edit(&mut record);
     record.refresh_jobs(plan);
     let result = record.write(&plan.output);
     drop(lock);
-    result
+    result.map(|()| note)
 }
 
 /// Runs the plan: jobs done already are skipped, the others run (or resume) on a pool. Job
@@ -341,12 +367,18 @@ pub fn run_study(
         .collect();
     let workers = opts.workers.unwrap_or_else(cores).max(1);
     let running = workers.min(todo.len()).max(1);
-    let threads_per_job = opts.threads_per_job.unwrap_or_else(|| (cores() / running).max(1)).max(1);
+    let threads_per_job = match opts.threads_per_job {
+        Some(t) => check_threads_per_job(t)?,
+        None => (cores() / running).max(1),
+    };
 
     let this = this_run(workers, threads_per_job);
-    update_study_record(plan, |r| r.runs.push(this.clone()))?;
+    let set_aside = update_study_record(plan, |r| r.runs.push(this.clone()))?;
 
     let mut ui = Ui::new(opts.progress, todo.len(), opts.summary_interval);
+    if let Some(note) = &set_aside {
+        ui.line(note);
+    }
     if let (Some(k), Some(job)) = (opts.job_index, selected.first()) {
         ui.line(&format!("study {}: job {k} of {} is {}", plan.name(), plan.jobs.len(), job.id));
     }
@@ -428,7 +460,7 @@ pub fn run_study(
         superseded,
         job_index: opts.job_index,
     };
-    update_study_record(plan, |r| {
+    let set_aside = update_study_record(plan, |r| {
         let now = now_rfc3339();
         r.ended = Some(now.clone());
         let mine = r.runs.iter_mut().rev().find(|run| {
@@ -439,6 +471,9 @@ pub fn run_study(
             run.outcome = Some(summary.outcome());
         }
     })?;
+    if let Some(note) = set_aside {
+        eprintln!("{note}");
+    }
     Ok(summary)
 }
 

@@ -6,6 +6,10 @@
 //! lattice spacings, with a contact point between the two centres and a random force. A
 //! deformation is imposed by moving every movable particle by a prescribed field.
 
+// Test inputs and oracles may use the platform's transcendental functions (clippy.toml keeps
+// them out of the simulation path only).
+#![allow(clippy::disallowed_methods)]
+
 use sandpile::analysis::{
     bottom_row_vertical_force, box_stress, floor_vertical_force, particle_stress, strain,
     AnalysisParams, BoxIndex, BoxTable, DerivativeScheme, DerivativeSpacing, Gradient, GridSpec,

@@ -2,6 +2,10 @@
 //! restitution, a block on an incline, a settled column's floor reaction, and thread-count
 //! determinism.
 
+// Test inputs and oracles may use the platform's transcendental functions (clippy.toml keeps
+// them out of the simulation path only).
+#![allow(clippy::disallowed_methods)]
+
 use sandpile::engine::contact_law::{ContactBodies, ContactLaw};
 use sandpile::engine::floor::add_floor;
 use sandpile::engine::{EngineError, EngineParams, Simulation};

@@ -2,6 +2,10 @@
 //! round-off), the contact frame, and property tests of the narrow phase against the `geo`
 //! crate, against brute-force edge crossings and against plain Sutherland–Hodgman clipping.
 
+// Test inputs and oracles may use the platform's transcendental functions (clippy.toml keeps
+// them out of the simulation path only).
+#![allow(clippy::disallowed_methods)]
+
 use std::f64::consts::{PI, TAU};
 
 use geo::{Area, BooleanOps, LineString, Polygon};

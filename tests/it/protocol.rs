@@ -59,7 +59,10 @@ pub fn run_with_interval(
             eprintln!("{} t={:.3} n={} steps={}", p.phase, p.time, p.particles, p.steps);
         }
     };
-    run_job(
+    // Every warning reaches the callback as it arises, not only the job's summary.
+    let mut told = Vec::new();
+    let mut warn = |w: &str| told.push(w.to_owned());
+    let out = run_job(
         spec,
         JobControl {
             threads: 1,
@@ -67,11 +70,13 @@ pub fn run_with_interval(
             checkpoint_interval: interval,
             cancel: &cancel,
             progress: &mut progress,
+            warn: &mut warn,
             sink: &mut sink,
             abort_at_step: abort,
         },
-    )
-    .map(|out| (sink.0, out.warnings))
+    )?;
+    assert_eq!(told, out.warnings, "warnings told as they arose vs the job's summary");
+    Ok((sink.0, out.warnings))
 }
 
 fn point_pile() -> &'static Vec<RecordedState> {
@@ -176,6 +181,7 @@ fn phase_starts(spec: &JobSpec) -> (Vec<RecordedState>, Vec<(Phase, u64)>) {
         checkpoint_interval: Duration::from_secs(3600),
         cancel: &cancel,
         progress: &mut progress,
+        warn: &mut |_: &str| {},
         sink: &mut sink,
         abort_at_step: None,
     };
@@ -213,6 +219,7 @@ fn a_job_killed_and_resumed_ends_bit_identical() {
             checkpoint_interval: Duration::from_millis(1),
             cancel: &cancel,
             progress: &mut progress,
+            warn: &mut |_: &str| {},
             sink: &mut sink,
             abort_at_step: kill,
         };
@@ -361,4 +368,79 @@ fn a_resting_pile_satisfies_the_stress_sum_rules() {
             "{label}: bottom row {bottom} vs −{carried}"
         );
     }
+}
+
+/// Runs a job to the end (or to `abort`) with the given checkpoint interval; returns the
+/// recorded states and the job's summary.
+fn run_output(
+    spec: &JobSpec,
+    store: Option<&CheckpointStore>,
+    abort: Option<u64>,
+    interval: Duration,
+) -> Result<(Vec<RecordedState>, sandpile::protocol::JobOutput), JobError> {
+    let cancel = AtomicBool::new(false);
+    let mut sink = Collect::default();
+    let mut progress = |_: &Progress| {};
+    let ctl = JobControl {
+        threads: 1,
+        checkpoints: store,
+        checkpoint_interval: interval,
+        cancel: &cancel,
+        progress: &mut progress,
+        warn: &mut |_: &str| {},
+        sink: &mut sink,
+        abort_at_step: abort,
+    };
+    run_job(spec, ctl).map(|out| (sink.0, out))
+}
+
+/// A short job with two gravity targets: every state counts as calm (all particles left out
+/// of the rest criterion), so each target takes exactly one ramp and one hold time.
+fn two_target_spec() -> JobSpec {
+    use sandpile::protocol::params::GravityTarget;
+    let mut spec = small_spec(ProtocolKind::PointSource, 12);
+    spec.rest.ignore_most_energetic = 12;
+    spec.rest.hold_time = 0.01;
+    spec.relaxation.ramp_time = 0.02;
+    spec.relaxation.targets = vec![
+        GravityTarget { name: "lighter".into(), factor: Some(0.9), gravity: None },
+        GravityTarget { name: "heavier".into(), factor: Some(1.1), gravity: None },
+    ];
+    spec
+}
+
+/// Steps from the recorded states' times (an oracle independent of the step counters): the
+/// steps to the pre state, plus those of each target from the pre state to its own state.
+fn steps_from_times(states: &[RecordedState], dt: f64, from_pre: bool) -> u64 {
+    let pre = states.iter().find(|s| s.name == "pre").unwrap().snapshot.time;
+    let targets: f64 =
+        states.iter().filter(|s| s.name != "pre").map(|s| s.snapshot.time - pre).sum();
+    ((if from_pre { 0.0 } else { pre } + targets) / dt).round() as u64
+}
+
+/// Issue 14, bug 1: each target restarts from the pre state with a new simulation, whose step
+/// counter goes back; the job reported only the last simulation's steps (and underflowed when
+/// resumed inside the first target).
+#[test]
+fn a_job_with_two_targets_counts_the_steps_of_every_target() {
+    let spec = two_target_spec();
+    let dt = spec.integrator.dt;
+    let (states, out) = run_output(&spec, None, None, Duration::from_secs(3600)).unwrap();
+    let names: Vec<&str> = states.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, ["pre", "lighter", "heavier"]);
+    assert_eq!(out.steps, steps_from_times(&states, dt, false));
+    // Stage times cover both targets too: at least the share the steps imply is not lost.
+    assert!(out.stage_times.total() > std::time::Duration::ZERO);
+
+    // Killed inside the first target; the only checkpoint after the pre state is the one taken
+    // as the first relaxation starts, so the resumed process runs both targets in full.
+    let pre_steps = (states[0].snapshot.time / dt).round() as u64;
+    let dir = tempfile::tempdir().unwrap();
+    let store = CheckpointStore::new(dir.path());
+    let hour = Duration::from_secs(3600);
+    let kill = pre_steps + 1_000;
+    assert!(matches!(run_output(&spec, Some(&store), Some(kill), hour), Err(JobError::Aborted)));
+    let (resumed, out) = run_output(&spec, Some(&store), None, hour).unwrap();
+    assert_eq!(resumed.len(), 2, "the resumed run records the two targets");
+    assert_eq!(out.steps, steps_from_times(&states, dt, true));
 }

@@ -3,6 +3,10 @@
 //! Expected column names, types and units are spelled out here independently of
 //! `src/store/schema.rs`, so a change there that breaks the published format fails a test.
 
+// Test inputs and oracles may use the platform's transcendental functions (clippy.toml keeps
+// them out of the simulation path only).
+#![allow(clippy::disallowed_methods)]
+
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::Path;

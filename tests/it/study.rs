@@ -839,6 +839,16 @@ fn study_failed_job_is_recorded_does_not_stop_others_and_is_retried() {
     let record = JobRecord::read(&hasty_dir).unwrap().unwrap();
     assert_eq!(record.attempts.len(), 2);
     assert!(record.attempts[1].reason.starts_with("retried after failure (pouring did not"));
+
+    // Bug 3: `study reduce` reduces the done job and says so; its exit status tells an
+    // incomplete study (2) from an error (1).
+    let report = sandpile::study::reduce::reduce_study(&plan).unwrap();
+    let text = report.to_string();
+    assert!(report.results.is_some(), "{text}");
+    assert_eq!(report.exit_code(), sandpile::study::reduce::EXIT_INCOMPLETE);
+    assert!(!text.contains("nothing reduced"), "{text}");
+    assert!(text.contains("1 of 2 jobs not done; reduced the 1 done jobs"), "{text}");
+    assert!(text.contains(failed[0].0), "{text}");
 }
 
 /// What a Slurm array task does: `study run --job-index K` runs the K-th job only; SIGUSR1
@@ -893,4 +903,174 @@ fn study_job_index_runs_one_job_and_sigusr1_checkpoints() {
     // The failing job: exit 1.
     assert_eq!(study(1 - k).status().unwrap().code(), Some(1));
     assert_eq!(JobRecord::read(&hasty_dir).unwrap().unwrap().status, JobStatus::Failed);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Issue 14
+
+/// `study run` of the tiny study as a separate process on a simulated host.
+fn study_process(plan: &Plan, output: &Path, host: &str) -> std::process::Command {
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_study"));
+    cmd.arg("run")
+        .arg(&plan.manifest_path)
+        .arg("--output")
+        .arg(output)
+        .args(["--workers", "1", "--threads-per-job", "1", "--progress", "lines"])
+        .args(["--checkpoint-interval", "0.05"])
+        .env(sandpile::study::provenance::HOST_NAME_ENV, host)
+        .env(sandpile::study::lock::LEASE_PERIOD_ENV, "0.3")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped());
+    cmd
+}
+
+fn holder_of(job_dir: &Path) -> sandpile::study::lock::Holder {
+    let text = std::fs::read_to_string(job_dir.join(LOCK_FILE)).unwrap();
+    serde_json::from_str(text.trim()).unwrap()
+}
+
+/// Bug 4: a lock left by a process of another host was never recovered. Two hosts simulated
+/// by two processes with forged host names: while the holder lives, its lease is refreshed and
+/// the other host is refused; once it is killed, the other host takes the job over after the
+/// lease expires (4 periods of 0.3 s here), says so, and finishes it to the reference files.
+#[test]
+fn study_lock_of_a_dead_host_is_taken_over_once_its_lease_expires() {
+    let r = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("out");
+    let plan = tiny_plan(dir.path(), &output, 400.0);
+    let job_dir = output.join("jobs").join(&plan.jobs[0].id);
+
+    let mut child = study_process(&plan, &output, "node-a.example").spawn().unwrap();
+    let running = std::cell::RefCell::new(&mut child);
+    let exited = || running.borrow_mut().try_wait().unwrap().is_some();
+    assert!(wait_for_checkpoint(&job_dir, &exited), "no checkpoint before the run ended");
+    let first = holder_of(&job_dir);
+    assert_eq!(first.host, "node-a.example");
+    std::thread::sleep(Duration::from_millis(700));
+    let later = holder_of(&job_dir);
+    assert_eq!((later.pid, &later.started), (first.pid, &first.started));
+    assert_ne!(later.refreshed, first.refreshed, "the holder does not refresh its lease");
+
+    // The live holder's lease is current: another host is refused.
+    let busy = study_process(&plan, &output, "node-b.example").output().unwrap();
+    let text = String::from_utf8_lossy(&busy.stderr);
+    assert!(text.contains("being run by another process"), "{text}");
+    assert!(!exited(), "the run ended before it could be killed");
+    child.kill().unwrap(); // SIGKILL, as a node failure or the OOM killer would
+    child.wait().unwrap();
+
+    // Dead, but its lease is not yet expired.
+    let busy = study_process(&plan, &output, "node-b.example").output().unwrap();
+    let text = String::from_utf8_lossy(&busy.stderr);
+    assert!(text.contains("being run by another process"), "{text}");
+    std::thread::sleep(Duration::from_millis(1600));
+    let done = study_process(&plan, &output, "node-b.example").output().unwrap();
+    let text = String::from_utf8_lossy(&done.stderr);
+    assert!(done.status.success(), "{text}");
+    assert!(text.contains("warning: took over the lock of pid"), "{text}");
+    assert!(text.contains("node-a.example"), "{text}");
+    assert_same_files(&r.files, &parquet_files(&output));
+    let record = JobRecord::read(&job_dir).unwrap().unwrap();
+    let last = record.attempts.last().unwrap();
+    assert_eq!(last.host, "node-b.example");
+    assert!(last.warnings.iter().any(|w| w.contains("took over the lock")), "{:?}", last.warnings);
+    assert!(!job_dir.join(LOCK_FILE).exists());
+}
+
+/// Bug 4, in one process: a forged lock line of another host is busy while its file is fresh
+/// and is taken over, with a message, once it is older than the lease allows.
+#[test]
+fn study_lock_of_another_host_is_busy_until_its_lease_expires() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join(LOCK_FILE);
+    let line = r#"{"pid":1,"host":"gone.example","started":"2026-01-01T00:00:00.000Z"}"#;
+    std::fs::write(&path, line).unwrap();
+    match JobLock::acquire(dir.path()) {
+        Err(e @ LockError::Busy { other_host: true, lease_age: Some(_), .. }) => {
+            assert!(e.to_string().contains("taken over once not refreshed for 120 s"), "{e}")
+        }
+        other => panic!("expected busy, got {other:?}"),
+    }
+    assert!(JobLock::probe(dir.path()).is_some());
+    // Last modified ten minutes ago: the lease (4 × 30 s) has expired.
+    let old = std::time::SystemTime::now() - Duration::from_secs(600);
+    std::fs::File::options().write(true).open(&path).unwrap().set_modified(old).unwrap();
+    assert!(JobLock::probe(dir.path()).is_none(), "an expired lease counts as not held");
+    let lock = JobLock::acquire(dir.path()).unwrap();
+    assert_eq!(lock.recovered_from.as_ref().map(|h| h.host.as_str()), Some("gone.example"));
+    let message = lock.recovery_message().unwrap();
+    assert!(message.contains("took over the lock of pid 1 on gone.example"), "{message}");
+    drop(lock);
+    assert!(!path.exists());
+}
+
+/// Bug 6: a time step every job refuses is refused by `study validate` already, naming the
+/// field; and a manifest that validates gives jobs whose own check passes.
+#[test]
+fn study_validate_refuses_a_time_step_every_job_would_refuse() {
+    let message = load_error("dt.json", &edit(r#""dt": 1e-5"#, r#""dt": 1e-2"#));
+    for fragment in ["dt.json", "defaults.integrator.dt", "T_min/10", "found 1e-2"] {
+        assert!(message.contains(fragment), "{fragment:?} missing in:\n{message}");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("good.json");
+    std::fs::write(&file, GOOD).unwrap();
+    for job in Plan::load(&file, None).unwrap().jobs {
+        sandpile::protocol::check_time_step(&job.spec).unwrap();
+        let mut spec = job.spec.clone();
+        spec.integrator.dt = 1e-2;
+        assert!(sandpile::protocol::check_time_step(&spec).is_err());
+    }
+}
+
+/// Bug 8: an unreadable `study.json` is kept aside, not silently replaced.
+#[test]
+fn study_unreadable_study_record_is_kept_aside() {
+    let r = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("out");
+    copy_dir(&r.output, &output);
+    std::fs::write(output.join("study.json"), "{ not json").unwrap();
+    let plan = tiny_plan(dir.path(), &output, 400.0);
+    let summary = run_study(&plan, &quiet(None), &AtomicBool::new(false)).unwrap();
+    assert_eq!(summary.jobs[0].1, JobOutcome::AlreadyDone);
+    assert_eq!(
+        std::fs::read_to_string(output.join("study.json.unreadable")).unwrap(),
+        "{ not json"
+    );
+    assert!(StudyRecord::read(&output).is_some(), "a new study.json is written");
+}
+
+/// Bug 8: the record format is checked on read.
+#[test]
+fn study_records_of_another_format_are_refused_naming_it() {
+    let r = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let job = &r.plan.jobs[0].id;
+    let text = std::fs::read_to_string(r.output.join("jobs").join(job).join("job.json")).unwrap();
+    let mut value: serde_json::Value = serde_json::from_str(&text).unwrap();
+    value["format"] = 99.into();
+    std::fs::write(dir.path().join("job.json"), value.to_string()).unwrap();
+    let err = format!("{:#}", JobRecord::read(dir.path()).unwrap_err());
+    assert!(
+        err.contains("format 99") && err.contains("newer") && err.contains("job.json"),
+        "{err}"
+    );
+    std::fs::write(dir.path().join("study.json"), value.to_string()).unwrap();
+    let err = format!("{:#}", StudyRecord::load(dir.path()).unwrap_err());
+    assert!(err.contains("format 99") && err.contains("study.json"), "{err}");
+}
+
+/// Bug 8: an absurd `--threads-per-job` is an error naming the option, not a panic.
+#[test]
+fn study_absurd_threads_per_job_is_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("out");
+    let plan = tiny_plan(dir.path(), &output, 400.0);
+    for threads in [0, 100_000, usize::MAX] {
+        let opts = RunOptions { threads_per_job: Some(threads), ..quiet(None) };
+        let err = run_study(&plan, &opts, &AtomicBool::new(false)).unwrap_err().to_string();
+        assert!(err.contains("--threads-per-job") && err.contains("expected 1 to"), "{err}");
+    }
 }
