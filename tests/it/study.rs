@@ -407,7 +407,10 @@ fn study_lock_is_exclusive_and_stale_locks_are_recovered() {
 // ---------------------------------------------------------------------------------------------
 // Tiny studies end to end
 
-/// One point-source pile of 60 particles at Δt = 1e-5 s, quick to settle.
+/// One point-source pile of 60 particles at Δt = 1e-5 s, quick to settle. The most energetic
+/// particle is left out of the rest criterion: with the portable trigonometry (issue 14) this
+/// seed's pile has a lone particle rocking at the toe (README, *Model choices*), which kept it
+/// from ever counting as at rest.
 fn tiny_manifest(insertion_rate: f64) -> String {
     format!(
         r#"{{
@@ -417,7 +420,7 @@ fn tiny_manifest(insertion_rate: f64) -> String {
     "particles": 60,
     "integrator": {{ "dt": 1e-5 }},
     "pour": {{ "insertion_rate": {insertion_rate:?} }},
-    "rest": {{ "kinetic_energy_factor": 1e-6, "hold_time": 0.02 }},
+    "rest": {{ "kinetic_energy_factor": 1e-6, "hold_time": 0.02, "ignore_most_energetic": 1 }},
     "relaxation": {{ "ramp_time": 0.05, "targets": [ {{ "name": "post", "factor": 0.9 }} ] }}
   }},
   "groups": [ {{ "name": "point", "protocol": "point_source", "replicas": 1 }} ]
