@@ -736,7 +736,7 @@ fn study_analyze_directory_gives_identical_bytes_and_honours_box_size() {
         assert!(*original == again, "{file} differs after reanalysis");
     }
     // Another box size: other boxes.
-    let wide = analyze_directory(&copy, Some(24.0), None).unwrap();
+    let wide = analyze_directory(&copy, Some(48.0), None).unwrap();
     assert!(wide.box_rows < summary.box_rows, "{} vs {}", wide.box_rows, summary.box_rows);
     // A single state directory: box stress only.
     let single = analyze_directory(&copy.join("post"), None, None).unwrap();
