@@ -294,7 +294,8 @@ fn random_polygons_are_reproducible_from_the_seed() {
 
 /// Recorded reference: the first polygon of seed 42 with the paper's shape parameters. Fails
 /// if the order of random draws, the trigonometry or the centring ever changes (which would
-/// silently change every pile built from a seed).
+/// silently change every pile built from a seed). Re-recorded for issue 14, when the shapes'
+/// hand-written sin/cos gave way to the `libm` crate's (last-bit differences).
 #[test]
 fn random_polygon_draw_order_is_frozen() {
     let mut rng = SimRng::from_seed_u64(42);
@@ -305,7 +306,7 @@ fn random_polygon_draw_order_is_frozen() {
     assert_eq!((v.len(), digest), (RECORDED_LEN, RECORDED_DIGEST), "vertices {v:?}");
 }
 const RECORDED_LEN: usize = 6;
-const RECORDED_DIGEST: u64 = 3974583091208466238;
+const RECORDED_DIGEST: u64 = 3992597489717948221;
 
 #[test]
 fn bounding_radius_is_the_farthest_vertex() {
