@@ -100,6 +100,10 @@ pub struct JobStateRecord {
     pub left_deg: Option<f64>,
     pub right_deg: Option<f64>,
     pub mean_deg: Option<f64>,
+    /// Triangle base angle of the state (mean of left and right), degrees; `None` when
+    /// undefined or not recorded.
+    #[serde(default)]
+    pub triangle_mean_deg: Option<f64>,
 }
 
 /// What produced a reduced quantity: the `method` column of the reduced tables.

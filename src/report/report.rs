@@ -8,7 +8,7 @@
 //!
 //! | item | paper | agrees when |
 //! |---|---|---|
-//! | angle of repose | about 28° (point source), 27° (line source) | \|mean − paper\| ≤ [`ANGLE_TOLERANCE_DEG`] |
+//! | angle of repose (flank fit; the triangle is shown beside it) | about 28° (point source), 27° (line source) | \|mean − paper\| ≤ [`ANGLE_TOLERANCE_DEG`] |
 //! | dip of −u_yy (Cundall) | point source: dip | significant dip: R + 2δR < 1 |
 //! | | line source: no dip | no significant dip |
 //! | Cambou vs Cundall | within a few % | rel. RMS ≤ [`CAMBOU_MAX_REL_RMS`] |
@@ -165,7 +165,11 @@ fn comparisons(summary: &ReduceSummary) -> Vec<Comparison> {
                 item: format!("angle of repose ({proto}), state {}", s.state),
                 group: g.group.clone(),
                 paper: format!("about {paper}°"),
-                ours: stat(&s.angle_mean_deg, 1, "°"),
+                ours: format!(
+                    "{} (flank fit; triangle {})",
+                    stat(&s.angle_mean_deg, 1, "°"),
+                    stat(&s.triangle_mean_deg, 1, "°")
+                ),
                 verdict,
             });
         }
@@ -415,20 +419,21 @@ fn group_section(
     if !g.states.is_empty() {
         let _ = writeln!(
             md,
-            "| state | g (m/s²) | particles | angle left | angle right | angle mean | \
+            "| state | g (m/s²) | particles | angle left | angle right | angle mean | triangle | \
              −σ_yy dip (bottom row) | peak −σ_xx (N/m) | peak −σ_yy (N/m) | peak \\|σ_xy\\| (N/m) |"
         );
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
         for s in &g.states {
             let _ = writeln!(
                 md,
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 s.state,
                 stat(&s.gravity, 2, ""),
                 stat(&s.particles, 0, ""),
                 stat(&s.angle_left_deg, 1, "°"),
                 stat(&s.angle_right_deg, 1, "°"),
                 stat(&s.angle_mean_deg, 1, "°"),
+                stat(&s.triangle_mean_deg, 1, "°"),
                 dip_text(&s.dip_syy),
                 num(s.peaks.neg_sxx, 1),
                 num(s.peaks.neg_syy, 1),
@@ -511,8 +516,11 @@ fn notes(md: &mut String) {
         "Relative RMS difference to Cundall: √(Σ(u_yy^m − u_yy^Cundall)² / Σ(u_yy^Cundall)²) over \
          the eligible bottom-row boxes both methods have; max rel. = max|difference| / \
          max|u_yy^Cundall|.",
-        "Angle of repose: per pile the mean of the left and right base angles fitted to the \
-         surface, then mean ± sd over piles.",
+        "Angle of repose: per pile the mean of the left and right flank angles fitted to the \
+         surface (between 10 % and 80 % of the height), then mean ± sd over piles; the verdict \
+         compares this flank fit with the paper. Triangle: per pile the mean of the apex height \
+         over the distance from the apex to each flank's foot (where the surface comes down to \
+         one particle layer), the other reading of the paper's \"base angles\".",
     ] {
         let _ = writeln!(md, "- {line}");
     }
@@ -541,6 +549,7 @@ mod tests {
             angle_left_deg: Stat::default(),
             angle_right_deg: Stat::default(),
             angle_mean_deg: Stat::default(),
+            triangle_mean_deg: Stat::default(),
             dip_syy: Dip::default(),
             peaks: StressPeaks { neg_sxx: Some(sxx), neg_syy: Some(syy), abs_sxy: Some(sxy) },
         }

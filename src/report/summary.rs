@@ -197,6 +197,9 @@ pub struct StateSummary {
     pub angle_left_deg: Stat,
     pub angle_right_deg: Stat,
     pub angle_mean_deg: Stat,
+    /// Triangle base angle in degrees (mean of left and right per pile).
+    #[serde(default)]
+    pub triangle_mean_deg: Stat,
     /// Dip of the bottom-row σ_yy profile (oriented: −σ_yy).
     pub dip_syy: Dip,
     pub peaks: StressPeaks,
@@ -394,6 +397,7 @@ fn state_summaries(
                 angle_left_deg: stat(&|s| s.left_deg),
                 angle_right_deg: stat(&|s| s.right_deg),
                 angle_mean_deg: stat(&|s| s.mean_deg),
+                triangle_mean_deg: stat(&|s| s.triangle_mean_deg),
                 dip_syy: dip(&bottom_syy, min),
                 peaks: StressPeaks {
                     neg_sxx: peak(&sxx, |v| -v),

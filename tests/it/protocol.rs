@@ -107,13 +107,24 @@ fn check_pile(states: &[RecordedState], label: &str) {
     let pre = &states[0];
     let p = &pre.snapshot.particles;
     let movable = p.fixed.iter().filter(|f| !**f).count();
-    // The line source spills particles off the floor edges while the pile settles.
-    assert!((240..=300).contains(&movable), "{label}: {movable} particles in the pile");
+    // The point source stops at the target; the line source rains until its heap is complete
+    // on a floor sized for 300 particles at 33°, so it holds about that many.
+    assert!((240..=360).contains(&movable), "{label}: {movable} particles in the pile");
     let a = pre.angle;
     eprintln!(
-        "{label}: angle of repose left {:.1}° right {:.1}° mean {:.1}°",
-        a.left_deg, a.right_deg, a.mean_deg
+        "{label}: angle of repose left {:.1}° right {:.1}° mean {:.1}°; triangle {:.1}° \
+         ({:.3} m high, {:.3} m base); {} removed; balance p95 {:.3}",
+        a.left_deg,
+        a.right_deg,
+        a.mean_deg,
+        a.triangle_mean_deg,
+        a.apex_height,
+        a.base_width,
+        pre.removed,
+        pre.balance.p95
     );
+    assert!(a.triangle_mean_deg > 10.0 && a.triangle_mean_deg < 45.0, "{label}: angle {a:?}");
+    assert!(pre.balance.p95.is_finite(), "{label}: {:?}", pre.balance);
     assert!(a.mean_deg > 15.0 && a.mean_deg < 40.0, "{label}: angle {a:?}");
     // No deep overlaps: every overlap is below a few percent of the smaller particle's area.
     let area: std::collections::BTreeMap<u32, f64> =
@@ -133,6 +144,12 @@ fn a_point_source_pile_comes_to_rest_with_a_plausible_angle() {
 #[test]
 fn a_line_source_pile_comes_to_rest_with_a_plausible_angle() {
     check_pile(line_pile(), "line source");
+    // A complete heap: particles spilled off the floor edges, and the triangle from apex to
+    // feet stands at the flanks' angle (a flat-topped mound's triangle is far shallower).
+    let pre = &line_pile()[0];
+    assert!(pre.removed > 0, "nothing spilled off the edges");
+    let a = pre.angle;
+    assert!((a.triangle_mean_deg - a.mean_deg).abs() < 5.0, "not a complete heap: {a:?}");
 }
 
 #[test]

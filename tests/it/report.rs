@@ -335,6 +335,7 @@ fn study(with_states: bool) -> Study {
                     left_deg: Some(angle - 0.5),
                     right_deg: Some(angle + 0.5),
                     mean_deg: Some(angle),
+                    triangle_mean_deg: Some(angle - 2.0),
                 })
                 .collect(),
         });
@@ -487,6 +488,7 @@ fn report_reduce_gives_known_means_and_standard_errors() {
     assert!(close(pre.angle_mean_deg.mean.unwrap(), 28.0, 1e-14));
     assert!(close(pre.angle_mean_deg.sd.unwrap(), 1.0, 1e-14));
     assert!(close(pre.angle_left_deg.mean.unwrap(), 27.5, 1e-14));
+    assert!(close(pre.triangle_mean_deg.mean.unwrap(), 26.0, 1e-14));
     assert!(close(pre.particles.mean.unwrap(), 6501.0, 1e-14));
     let strain = &point.strains[0];
     assert_eq!((strain.from_state.as_str(), strain.to_state.as_str()), ("pre", "post"));
@@ -800,6 +802,7 @@ fn report_real_small_piles_end_to_end() {
                     left_deg: finite(s.angle.left_deg),
                     right_deg: finite(s.angle.right_deg),
                     mean_deg: finite(s.angle.mean_deg),
+                    triangle_mean_deg: finite(s.angle.triangle_mean_deg),
                 });
             }
             let pre = NamedState { name: &states[0].name, state: &states[0].snapshot };
