@@ -47,6 +47,8 @@ pub fn job_records(plan: &Plan) -> Vec<JobRecord> {
                 done,
                 failure,
                 states,
+                seed: job.spec.seed,
+                analysis: Some(job.analysis.clone()),
             }
         })
         .collect()

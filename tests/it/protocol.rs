@@ -74,7 +74,7 @@ pub fn run_with_interval(
     .map(|out| (sink.0, out.warnings))
 }
 
-fn point_pile() -> &'static Vec<RecordedState> {
+pub fn point_pile() -> &'static Vec<RecordedState> {
     static PILE: OnceLock<Vec<RecordedState>> = OnceLock::new();
     PILE.get_or_init(|| run(&small_spec(ProtocolKind::PointSource, 300), None, None).unwrap())
 }
