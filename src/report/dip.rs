@@ -23,8 +23,10 @@
 //!    upwards, so R̂ is biased low, and the reflection corrects R̂'s interval by the bias the
 //!    resamples show (the percentile interval would double it; the unit tests measure both).
 //! 4. **Verdict**: a dip when the interval's upper end is below 1 (`dip = true`), none when it
-//!    reaches 1 (`dip = false`), no verdict (`null`) with fewer than two replicas holding the
-//!    centre box, or no eligible flank pair.
+//!    reaches 1 (`dip = false`), no verdict (`null`) with fewer than [`MIN_VERDICT_REPLICAS`]
+//!    replicas holding the centre box (two piles have three distinct resamples: the
+//!    simulation below finds a false-positive rate of about 30 % with two), or no eligible
+//!    flank pair. The interval itself is given from two replicas on.
 //!
 //! The per-replica ratios R_r = f_r(0) / max_k folded_r(k) are reported too, for the reader.
 //!
@@ -47,6 +49,9 @@ use crate::model::rng::SimRng;
 
 /// Bootstrap resamples per interval.
 pub const RESAMPLES: u32 = 2000;
+
+/// Fewest replicas (holding the centre box) for a verdict.
+pub const MIN_VERDICT_REPLICAS: u32 = 3;
 
 /// One replica's bottom-row profile: box column → value (finite values only).
 pub type Profile = BTreeMap<i32, f64>;
@@ -239,7 +244,7 @@ pub fn dip_test(folded: &Folded, x_of: impl Fn(i32) -> f64, seed: u64, resamples
     if let Some((lo, hi)) = interval(r, reps, Interval::Basic) {
         t.ratio_lo = Some(lo);
         t.ratio_hi = Some(hi);
-        t.dip = Some(hi < 1.0);
+        t.dip = (t.replicas_with_centre >= MIN_VERDICT_REPLICAS).then_some(hi < 1.0);
     }
     t
 }
@@ -279,7 +284,8 @@ pub fn contrast(point: &Folded, line: &Folded, seed: u64, resamples: u32) -> Con
     if let Some((lo, hi)) = interval(d, reps, Interval::Basic) {
         c.lo = Some(lo);
         c.hi = Some(hi);
-        c.point_deeper = Some(hi < 0.0);
+        let enough = point.with_centre().min(line.with_centre()) >= MIN_VERDICT_REPLICAS as usize;
+        c.point_deeper = enough.then_some(hi < 0.0);
     }
     c
 }
@@ -376,10 +382,12 @@ mod tests {
         f64::from(hits) / f64::from(trials)
     }
 
-    /// False-positive rate and power by simulation. Noise: 5 % per box and replica, the
-    /// relative sd of the bottom-row Cundall −u_yy of the quick study's inner boxes (see the
-    /// README); 300 trials per case, 400 resamples each. Measured (basic interval):
-    /// flat profile 7 replicas ≈ 4 %, 2 replicas ≈ 11 %; 10 % dip with 7 replicas ≈ 85 %.
+    /// False-positive rate and power by simulation: a flat-topped bottom row (the two inner
+    /// flank boxes equal, the worst case for the maximum's bias), Gaussian noise of 5 % per box
+    /// and replica, 300 trials per case, 400 resamples each. Measured (seeds as below):
+    /// flat profile, 7 replicas: 7.7 % with the basic interval (12.3 % with the percentile
+    /// interval; nominal 2.5 %), 2 replicas: 32 % (hence no verdict below three); power with 7
+    /// replicas: 79 % for a 5 % dip, 100 % for a 10 % dip.
     #[test]
     fn dip_verdict_false_positive_rate_and_power() {
         let noise = 0.05;
@@ -393,9 +401,16 @@ mod tests {
             "dip verdict rates: flat 7 replicas {flat7:.3} (percentile {flat7_pct:.3}), flat 2 \
              replicas {flat2:.3}, 5 % dip {dip5:.3}, 10 % dip {dip10:.3}"
         );
-        assert!(flat7 <= 0.07, "false-positive rate {flat7} with 7 replicas");
+        assert!(flat7 <= 0.10, "false-positive rate {flat7} with 7 replicas");
         assert!(flat7 <= flat7_pct, "the reflected interval is the more conservative");
-        assert!(dip10 >= 0.7, "power {dip10} for a 10 % dip with 7 replicas");
-        assert!(dip5 > flat7 && dip10 > dip5);
+        assert!(flat2 > flat7, "two replicas are not enough for a verdict");
+        assert!(dip5 >= 0.6, "power {dip5} for a 5 % dip with 7 replicas");
+        assert!(dip10 >= 0.95, "power {dip10} for a 10 % dip with 7 replicas");
+        // Two replicas give an interval but no verdict.
+        let mut rng = SimRng::from_seed_u64(1);
+        let f =
+            Folded::new(&synthetic(&mut rng, 2, 0.3, noise), &(-4..=4).collect::<Vec<_>>(), 1.0);
+        let t = dip_test(&f, f64::from, 3, 400);
+        assert!(t.ratio_hi.is_some() && t.dip.is_none(), "{t:?}");
     }
 }

@@ -116,7 +116,10 @@ fn why_no_test(t: Option<&DipTest>) -> String {
         None => "no eligible bottom-row box".into(),
         Some(t) if t.flank_x.is_empty() => "no eligible pair of flank boxes".into(),
         Some(t) if t.ratio.is_none() => "no centre box, or profile not positive".into(),
-        Some(_) => "fewer than two piles in the centre box".into(),
+        Some(_) => format!(
+            "fewer than {} piles in the centre box",
+            crate::report::dip::MIN_VERDICT_REPLICAS
+        ),
     }
 }
 
@@ -256,7 +259,10 @@ fn point_minus_line(summary: &ReduceSummary) -> Vec<Comparison> {
             }
             .replace('-', "−");
             let verdict = match k.point_deeper {
-                None => Verdict::Undetermined("no interval (fewer than two piles)".into()),
+                None => Verdict::Undetermined(format!(
+                    "fewer than {} piles in a group",
+                    crate::report::dip::MIN_VERDICT_REPLICAS
+                )),
                 Some(true) => Verdict::Agrees("interval below 0".into()),
                 Some(false) => Verdict::Disagrees("interval reaches 0".into()),
             };

@@ -763,11 +763,9 @@ fn floor_contacts_of_a_poured_pile_count_in_the_bottom_row_only() {
     let with = AnalysisParams { include_floor_contacts: true, ..Default::default() };
     let g = without.grid(spec.shapes.mean_diameter, pre.floor_top);
     let analyse = |params: &AnalysisParams| {
-        let named = |s: &'static str, r: &sandpile::protocol::RecordedState| NamedState {
-            name: s,
-            state: &r.snapshot,
-        };
-        strain(named("pre", pre), named("post", post), &g, params).unwrap().table
+        let pre = NamedState { name: "pre", state: &pre.snapshot };
+        let post = NamedState { name: "post", state: &post.snapshot };
+        strain(pre, post, &g, params).unwrap().table
     };
     let (a, b) = (analyse(&without), analyse(&with));
     assert_eq!(a.len(), b.len());

@@ -657,11 +657,13 @@ fn report_figures_and_report_are_written() {
     assert!(md.contains("Cambou vs Cundall"));
     assert!(md.contains("Liao vs Cundall"));
     assert!(!md.contains("NaN"), "{md}");
-    // A line-source pile without a dip, a point-source pile with one: both agree.
+    // The point-source group (3 piles) gets a verdict; the line-source group has 2 piles, an
+    // interval but no verdict.
     let dips: Vec<&str> =
         md.lines().filter(|l| l.contains("| dip of the bottom-row u_yy")).collect();
     assert_eq!(dips.len(), 2);
-    assert!(dips.iter().all(|l| l.contains("**agrees**")), "{dips:?}");
+    assert!(dips[0].contains("| point |") && dips[0].contains("**agrees**"), "{dips:?}");
+    assert!(dips[1].contains("fewer than 3 piles"), "{dips:?}");
 
     if let Some(dir) = keep {
         // For looking at the figures: SANDPILE_KEEP_FIGURES=/some/dir cargo test … report::
@@ -741,7 +743,7 @@ fn report_dip_tests_and_settings_are_in_the_summary_and_report() {
             assert_eq!(t.replicas as usize, g.jobs.used);
             let (lo, r, hi) = (t.ratio_lo.unwrap(), t.ratio.unwrap(), t.ratio_hi.unwrap());
             assert!(lo <= r && r <= hi, "{t:?}");
-            assert_eq!(t.dip, Some(hi < 1.0));
+            assert_eq!(t.dip, (t.replicas_with_centre >= 3).then_some(hi < 1.0));
         }
         assert!(g.states.iter().all(|st| st.dip_test_syy.is_some()));
     }
