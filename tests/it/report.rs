@@ -62,6 +62,7 @@ fn method_factor(m: &str) -> f64 {
         "cundall" => 1.0,
         "liao" => 1.35,
         "derivative" => 0.9,
+        "derivative_box_means" => 0.95,
         _ => unreachable!(),
     }
 }
@@ -470,8 +471,8 @@ fn report_reduce_gives_known_means_and_standard_errors() {
     for k in 0..b.num_rows() {
         assert_eq!(methods.value(k) == "stress", to.is_null(k), "row {k}");
     }
-    // Two groups × (stress: 2 states × 3 components + strain: 4 methods × 3) × 5 boxes.
-    assert_eq!(b.num_rows(), 2 * (2 * 3 + 4 * 3) * 5);
+    // Two groups × (stress: 2 states × 3 components + strain: 5 methods × 3) × 5 boxes.
+    assert_eq!(b.num_rows(), 2 * (2 * 3 + 5 * 3) * 5);
     let x = b.column(6).as_primitive::<Float64Type>();
     let ix = b.column(5).as_primitive::<Int32Type>();
     let n = b.column(9).as_primitive::<UInt32Type>();
@@ -662,8 +663,8 @@ fn report_figures_and_report_are_written() {
     let dips: Vec<&str> =
         md.lines().filter(|l| l.contains("| dip of the bottom-row u_yy")).collect();
     assert_eq!(dips.len(), 2);
-    assert!(dips[0].contains("| point |") && dips[0].contains("**agrees**"), "{dips:?}");
-    assert!(dips[1].contains("fewer than 3 piles"), "{dips:?}");
+    assert!(dips[1].contains("| point |") && dips[1].contains("**agrees**"), "{dips:?}");
+    assert!(dips[0].contains("fewer than 3 piles"), "{dips:?}");
 
     if let Some(dir) = keep {
         // For looking at the figures: SANDPILE_KEEP_FIGURES=/some/dir cargo test … report::
@@ -730,7 +731,7 @@ fn report_fabric_and_mobilisation_fields_of_the_stored_states() {
 
 #[test]
 fn report_dip_tests_and_settings_are_in_the_summary_and_report() {
-    let s = study(false);
+    let s = study(true);
     let out = report::run(&s.out, &s.jobs).unwrap();
     let summary = read_summary(&s.out).unwrap();
     assert_eq!(summary, out.summary);
