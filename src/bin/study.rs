@@ -307,7 +307,14 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
         Command::Analyze { target, output, box_size, from } => {
             analyze(&target, output, box_size, from)
         }
-        Command::Export { target, format: ExportFormat::Vtk, output, study_output, states, no_history } => {
+        Command::Export {
+            target,
+            format: ExportFormat::Vtk,
+            output,
+            study_output,
+            states,
+            no_history,
+        } => {
             let opts = sandpile::export::ExportOptions { states, no_history };
             export(&target, output.as_deref(), study_output.as_deref(), &opts)
         }

@@ -55,11 +55,17 @@ pub fn export_history(
     }
     let wanted = |state: &str| state == REFERENCE_STATE || states.iter().any(|s| s == state);
     let dir = out_dir.join(HISTORY_DIR);
-    std::fs::create_dir_all(&dir)
-        .map_err(|source| ExportError::Io { op: "creating", path: dir.clone(), source })?;
+    std::fs::create_dir_all(&dir).map_err(|source| ExportError::Io {
+        op: "creating",
+        path: dir.clone(),
+        source,
+    })?;
 
-    let file = std::fs::File::open(&path)
-        .map_err(|source| ExportError::Io { op: "opening", path: path.clone(), source })?;
+    let file = std::fs::File::open(&path).map_err(|source| ExportError::Io {
+        op: "opening",
+        path: path.clone(),
+        source,
+    })?;
     let pq = |e| ExportError::Store(StoreError::Parquet { path: path.clone(), source: e });
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(pq)?;
     validate_schema(&path, builder.schema(), &frames_schema())?;
@@ -70,7 +76,8 @@ pub fn export_history(
     let mut written: Vec<(String, f64, String)> = Vec::new();
     let mut current: Option<FrameRows> = None;
     for batch in reader {
-        let batch = batch.map_err(|e| ExportError::Store(StoreError::Arrow { path: path.clone(), source: e }))?;
+        let batch = batch
+            .map_err(|e| ExportError::Store(StoreError::Arrow { path: path.clone(), source: e }))?;
         let b = Rows::new(&batch, &path)?;
         for r in 0..batch.num_rows() {
             let (x, y) = (b.corners_x.value(r), b.corners_y.value(r));

@@ -29,7 +29,9 @@ use arrow::array::{BooleanArray, RecordBatch, StringArray};
 
 use crate::model::snapshot::StateSnapshot;
 use crate::store::{read_state, read_table_checked, StoreError, CONTACTS_FILE, PARTICLES_FILE};
-use crate::study::analyze::{job_state_names, ANALYSIS_DIR, BOXES_FILE, REFERENCE_STATE, STRAIN_FILE};
+use crate::study::analyze::{
+    job_state_names, ANALYSIS_DIR, BOXES_FILE, REFERENCE_STATE, STRAIN_FILE,
+};
 use crate::study::ledger::{JobRecord, JobStatus};
 use crate::study::tables::{boxes_schema, strain_schema};
 use crate::study::Plan;
@@ -215,8 +217,11 @@ pub fn export_job_dir(
     let mut times = Vec::new();
     for name in &selected {
         let dir = out_dir.join(name);
-        std::fs::create_dir_all(&dir)
-            .map_err(|source| ExportError::Io { op: "creating", path: dir.clone(), source })?;
+        std::fs::create_dir_all(&dir).map_err(|source| ExportError::Io {
+            op: "creating",
+            path: dir.clone(),
+            source,
+        })?;
         let (snap, _) = read_state(&job_dir.join(name))?;
         let against = reference.as_ref().filter(|_| name != REFERENCE_STATE);
         state::write_particles(&dir.join(PARTICLES_VTP), &snap, against)?;
@@ -225,7 +230,8 @@ pub fn export_job_dir(
             let tables = StateBoxes {
                 boxes: boxes.as_ref().and_then(|b| rows_where(b, "state", name)),
                 strain: strain.as_ref().and_then(|s| {
-                    rows_where(s, "to_state", name).and_then(|s| rows_where(&s, "from_state", REFERENCE_STATE))
+                    rows_where(s, "to_state", name)
+                        .and_then(|s| rows_where(&s, "from_state", REFERENCE_STATE))
                 }),
             };
             if tables.boxes.is_some() {

@@ -169,8 +169,10 @@ pub fn write_boxes(path: &Path, tables: &StateBoxes) -> Result<usize, ExportErro
     vtp.cell_scalars("pressure", pressure(&sxx, &syy));
     if let Some(strain) = &tables.strain {
         let s = Columns { batch: strain, path };
-        let (method, six, siy, n_used) = (s.string("method")?, s.i32("ix")?, s.i32("iy")?, s.u32("n_used")?);
-        let (uxx, uyy, uxy, rot) = (s.f64("uxx")?, s.f64("uyy")?, s.f64("uxy")?, s.f64("rotation")?);
+        let (method, six, siy, n_used) =
+            (s.string("method")?, s.i32("ix")?, s.i32("iy")?, s.u32("n_used")?);
+        let (uxx, uyy, uxy, rot) =
+            (s.f64("uxx")?, s.f64("uyy")?, s.f64("uxy")?, s.f64("rotation")?);
         for m in STRAIN_METHODS {
             let rows: BTreeMap<(i32, i32), usize> = (0..method.len())
                 .filter(|&r| method[r] == m)

@@ -1,6 +1,8 @@
 //! VTK XML PolyData (`.vtp`) through the `vtkio` crate: a small builder for the one kind of file
 //! the exporter writes (2D geometry at z = 0, cells of one kind, named cell or point arrays),
-//! encoded as zlib-compressed binary and written atomically.
+//! encoded as (uncompressed) base64 binary and written atomically. `vtkio` 0.6's zlib output
+//! has a compression header the VTK library refuses ("Error reading compression header"), so
+//! arrays are not compressed.
 //!
 //! Conventions shared by every exported file: coordinates in m as Float64 with z = 0; vectors
 //! as three components (x, y, 0); second-order tensors as nine components in VTK's row-major
@@ -17,9 +19,6 @@ use vtkio::{IOBuffer, Vtk};
 
 use super::ExportError;
 use crate::store::write_atomic;
-
-/// zlib level of the binary arrays (a balance of size and speed).
-const ZLIB_LEVEL: u32 = 6;
 
 /// The kind of the cells of a file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -106,7 +105,8 @@ impl PolyData {
 
     /// The `vtkio` model of this set.
     fn into_vtk(self) -> Vtk {
-        let cells = Some(VertexNumbers::XML { connectivity: self.connectivity, offsets: self.offsets });
+        let cells =
+            Some(VertexNumbers::XML { connectivity: self.connectivity, offsets: self.offsets });
         let mut piece = PolyDataPiece {
             points: IOBuffer::F64(self.points),
             data: Attributes { point: self.point_data, cell: self.cell_data },
@@ -128,9 +128,10 @@ impl PolyData {
 
     /// Encodes the set as a `.vtp` document and writes it atomically to `path`.
     pub fn write(self, path: &Path) -> Result<(), ExportError> {
-        let file = self.into_vtk().try_into_xml_format(Compressor::ZLib, ZLIB_LEVEL).map_err(
-            |e| ExportError::Vtk { path: path.to_owned(), message: e.to_string() },
-        )?;
+        let file = self
+            .into_vtk()
+            .try_into_xml_format(Compressor::None, 0)
+            .map_err(|e| ExportError::Vtk { path: path.to_owned(), message: e.to_string() })?;
         write_atomic(path, file.to_string().as_bytes())?;
         Ok(())
     }
@@ -143,9 +144,7 @@ fn vectors(x: &[f64], y: &[f64]) -> Vec<f64> {
 
 /// 2×2 tensors as 3×3 row-major with a zero z row and column.
 fn tensors(xx: &[f64], xy: &[f64], yx: &[f64], yy: &[f64]) -> Vec<f64> {
-    (0..xx.len())
-        .flat_map(|k| [xx[k], xy[k], 0.0, yx[k], yy[k], 0.0, 0.0, 0.0, 0.0])
-        .collect()
+    (0..xx.len()).flat_map(|k| [xx[k], xy[k], 0.0, yx[k], yy[k], 0.0, 0.0, 0.0, 0.0]).collect()
 }
 
 #[cfg(test)]

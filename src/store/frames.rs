@@ -29,16 +29,16 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use arrow::array::{
-    ArrayRef, BooleanArray, Float64Array, ListArray, RecordBatch, StringArray,
-    UInt32Array, UInt64Array,
+    ArrayRef, BooleanArray, Float64Array, ListArray, RecordBatch, StringArray, UInt32Array,
+    UInt64Array,
 };
 use arrow::buffer::OffsetBuffer;
 use arrow::datatypes::{DataType, Schema, SchemaRef};
 use parquet::arrow::ArrowWriter;
 
 use super::atomic::sync_dir;
-use super::schema::{field, keys, list_item_field, SCHEMA_VERSION};
 use super::atomic::write_atomic_with;
+use super::schema::{field, keys, list_item_field, SCHEMA_VERSION};
 use super::table::{read_table, write_batches_atomic, writer_properties};
 use super::{Result, StoreError};
 use crate::protocol::{Frame, FramePosition};
@@ -357,10 +357,8 @@ impl FrameRecorder {
         }
         let mut metadata = self.metadata.clone();
         metadata.insert(NEXT_FRAME_KEY.into(), self.next_frame.to_string());
-        let schema = Arc::new(Schema::new_with_metadata(
-            frames_schema().fields().clone(),
-            metadata.clone().into_iter().collect(),
-        ));
+        let schema =
+            Arc::new(Schema::new_with_metadata(frames_schema().fields().clone(), metadata.clone()));
         // Streamed: parts are read one at a time and re-cut into batches of MERGE_ROWS rows.
         write_atomic_with(&merged, |file| -> Result<()> {
             let pq = |e| StoreError::parquet(&merged, e);
@@ -369,13 +367,14 @@ impl FrameRecorder {
             let mut writer = ArrowWriter::try_new(out, schema.clone(), Some(props)).map_err(pq)?;
             let mut buffer: Vec<RecordBatch> = Vec::new();
             let mut buffered = 0;
-            let emit = |buffer: &mut Vec<RecordBatch>,
-                        writer: &mut ArrowWriter<BufWriter<&mut std::fs::File>>| {
-                let batch = arrow::compute::concat_batches(&schema, buffer.iter())
-                    .map_err(|e| StoreError::arrow(&merged, e))?;
-                buffer.clear();
-                writer.write(&batch).map_err(pq)
-            };
+            let emit =
+                |buffer: &mut Vec<RecordBatch>,
+                 writer: &mut ArrowWriter<BufWriter<&mut std::fs::File>>| {
+                    let batch = arrow::compute::concat_batches(&schema, buffer.iter())
+                        .map_err(|e| StoreError::arrow(&merged, e))?;
+                    buffer.clear();
+                    writer.write(&batch).map_err(pq)
+                };
             for (_, path) in &parts {
                 let table = read_table(path)?;
                 let batch = RecordBatch::try_new(schema.clone(), table.batch.columns().to_vec())

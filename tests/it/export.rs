@@ -82,7 +82,9 @@ fn cell_count(cells: &Option<VertexNumbers>) -> usize {
 /// The single piece of a `.vtp` file, parsed by `vtkio`.
 fn read_piece(path: &Path) -> vtkio::model::PolyDataPiece {
     let vtk = vtkio::Vtk::import(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let DataSet::PolyData { pieces, .. } = vtk.data else { panic!("{}: not PolyData", path.display()) };
+    let DataSet::PolyData { pieces, .. } = vtk.data else {
+        panic!("{}: not PolyData", path.display())
+    };
     assert_eq!(pieces.len(), 1);
     match pieces.into_iter().next().unwrap() {
         Piece::Inline(p) => *p,
@@ -142,7 +144,10 @@ fn export_state_files_hold_the_stored_state() {
     let direct = sandpile::analysis::particle_stress(&post).unwrap();
     for k in 0..post.particles.len() {
         let t = &stress[9 * k..9 * k + 9];
-        assert_eq!([t[0], t[1], t[3], t[4]], [direct.sxx[k], direct.sxy[k], direct.syx[k], direct.syy[k]]);
+        assert_eq!(
+            [t[0], t[1], t[3], t[4]],
+            [direct.sxx[k], direct.sxy[k], direct.syx[k], direct.syy[k]]
+        );
         assert_eq!([t[2], t[5], t[6], t[7], t[8]], [0.0; 5]);
         assert_eq!(pressure[k], -0.5 * (direct.sxx[k] + direct.syy[k]));
     }
@@ -167,7 +172,8 @@ fn export_state_files_hold_the_stored_state() {
 fn export_bad_input_is_a_clear_error() {
     let r = reference();
     let out = tempfile::tempdir().unwrap();
-    let opts = ExportOptions { states: Some(vec!["pre".into(), "posst".into()]), ..Default::default() };
+    let opts =
+        ExportOptions { states: Some(vec!["pre".into(), "posst".into()]), ..Default::default() };
     let err = export_job_dir(&r.job_dir, out.path(), &opts).unwrap_err();
     assert!(matches!(err, ExportError::UnknownState { .. }), "{err}");
     let text = err.to_string();
@@ -198,7 +204,8 @@ fn export_frames_are_spaced_rigid_and_meet_the_pre_state() {
     let state = batch.column_by_name("state").unwrap().as_string::<i32>().clone();
     assert!(frame.windows(2).all(|w| w[0] <= w[1] && w[1] - w[0] <= 1), "frames in order");
     // Frames of one segment are frames_every apart (1000 steps of 1e-5 s).
-    let mut starts: Vec<usize> = (0..frame.len()).filter(|&k| k == 0 || frame[k] != frame[k - 1]).collect();
+    let mut starts: Vec<usize> =
+        (0..frame.len()).filter(|&k| k == 0 || frame[k] != frame[k - 1]).collect();
     starts.retain(|&k| state.value(k) == "pre");
     assert!(starts.len() > 3, "only {} pouring frames", starts.len());
     for w in starts.windows(2) {
@@ -236,7 +243,9 @@ fn export_frames_are_spaced_rigid_and_meet_the_pre_state() {
     let last_pre = frame[starts[starts.len() - 1]];
     let piece = read_piece(&out.path().join(format!("history/frame-{last_pre:06}.vtp")));
     let points = f64s(&piece.points);
-    let VertexNumbers::XML { connectivity, offsets } = piece.polys.clone().unwrap() else { panic!() };
+    let VertexNumbers::XML { connectivity, offsets } = piece.polys.clone().unwrap() else {
+        panic!()
+    };
     let cell_ids = array(&piece.data.cell, "id").clone().cast_into::<u32>().unwrap();
     let mut start = 0usize;
     for (c, &end) in offsets.iter().enumerate() {
@@ -253,7 +262,11 @@ fn export_frames_are_spaced_rigid_and_meet_the_pre_state() {
                 .sum::<f64>();
         if let Some(row) = pre.particles.id.iter().position(|&i| i == cell_ids[c]) {
             let want = pre.particles.area[row];
-            assert!((area - want).abs() < 1e-9 * want, "particle {}: {area} vs {want}", cell_ids[c]);
+            assert!(
+                (area - want).abs() < 1e-9 * want,
+                "particle {}: {area} vs {want}",
+                cell_ids[c]
+            );
         }
         start = end as usize;
     }
