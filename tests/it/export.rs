@@ -8,7 +8,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::OnceLock;
 use std::time::Duration;
 
-use arrow::array::AsArray;
+use arrow::array::{Array, AsArray};
 use arrow::datatypes::{Float64Type, UInt32Type};
 use sandpile::export::{export_job_dir, ExportError, ExportOptions};
 use sandpile::store::{read_state, FRAMES_FILE, FRAME_PARTS_DIR};
