@@ -41,7 +41,7 @@ use crate::math::{vec2, Vec2};
 pub fn principal(a: f64, b: f64, d: f64) -> (f64, f64, f64) {
     let mean = 0.5 * (a + d);
     let radius = (0.25 * (a - d) * (a - d) + b * b).sqrt();
-    let phi = if radius == 0.0 { 0.0 } else { 0.5 * (2.0 * b).atan2(a - d) };
+    let phi = if radius == 0.0 { 0.0 } else { 0.5 * crate::math::atan2(2.0 * b, a - d) };
     (mean + radius, mean - radius, wrap_deg(phi.to_degrees()))
 }
 
@@ -139,6 +139,7 @@ pub fn box_fabric(named: NamedState<'_>, grid: &GridSpec) -> Result<FabricTable,
 }
 
 #[cfg(test)]
+#[allow(clippy::disallowed_methods)] // test geometry only
 mod tests {
     use super::*;
 

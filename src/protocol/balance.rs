@@ -44,7 +44,7 @@ pub fn unbalanced_ratios(s: &StateSnapshot) -> Vec<f64> {
         .filter(|&k| !p.fixed[k])
         .map(|k| {
             let weight = p.mass[k] * s.gravity;
-            force[k][0].hypot(force[k][1] - weight) / weight
+            crate::math::hypot(force[k][0], force[k][1] - weight) / weight
         })
         .collect()
 }

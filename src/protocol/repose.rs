@@ -153,7 +153,7 @@ fn triangle(columns: &BTreeMap<i64, f64>, apex: i64, height: f64, column: f64) -
     let (first, last) = top.fold((apex, apex), |(a, b), (&c, _)| (a.min(c), b.max(c)));
     let x_apex = 0.5 * (first + last + 1) as f64 * column;
     let (x_left, x_right) = (left_end as f64 * column, (right_end + 1) as f64 * column);
-    let angle = |run: f64| (height / run).atan().to_degrees();
+    let angle = |run: f64| crate::math::atan(height / run).to_degrees();
     (angle(x_apex - x_left), angle(x_right - x_apex), x_right - x_left)
 }
 
@@ -223,7 +223,7 @@ mod tests {
         let h = 0.395 * slope;
         assert!((a.apex_height - h).abs() < 1e-12, "{a:?}");
         assert!((a.base_width - 0.76).abs() < 1e-9, "{a:?}");
-        let expected = (h / 0.38).atan().to_degrees();
+        let expected = crate::math::atan(h / 0.38).to_degrees();
         assert!((a.triangle_left_deg - expected).abs() < 1e-9, "{a:?}");
         assert!((a.triangle_right_deg - expected).abs() < 1e-9, "{a:?}");
         assert!((a.triangle_mean_deg - 30.0).abs() < 1.5, "{a:?}");
@@ -244,7 +244,7 @@ mod tests {
         // high have centres ±0.275 m: 0.025·tan 32° ≥ w > 0.015·tan 32°). The top holds the
         // apex height over more than its flat part, never the whole base.
         let h = top * 2.0 * slope;
-        let expected = (h / 0.28).atan().to_degrees();
+        let expected = crate::math::atan(h / 0.28).to_degrees();
         assert!((a.triangle_left_deg - expected).abs() < 1e-9, "{a:?}");
         assert!((a.triangle_right_deg - expected).abs() < 1e-9, "{a:?}");
         assert!(a.triangle_mean_deg < 25.0, "{a:?}");

@@ -357,7 +357,8 @@ mod tests {
                     .map(|k| {
                         // Box–Muller from the portable uniforms.
                         let (u1, u2) = (1.0 - rng.uniform(), rng.uniform());
-                        let z = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+                        let z = (-2.0 * crate::math::ln(u1)).sqrt()
+                            * crate::math::cos(std::f64::consts::TAU * u2);
                         (k, shape(k) * (1.0 + noise * z))
                     })
                     .collect()

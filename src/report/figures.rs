@@ -717,7 +717,7 @@ fn stress_maps(fig: &Figure, g: &GroupSummary, rows: &[FieldRow], state: &str) -
 
 /// A bar of length `len` through `c` along the axis at `angle_deg` from +x.
 fn axis_bar(c: (f64, f64), angle_deg: f64, len: f64) -> Vec<(f64, f64)> {
-    let (s, co) = angle_deg.to_radians().sin_cos();
+    let (s, co) = crate::math::sin_cos(angle_deg.to_radians());
     let h = 0.5 * len;
     vec![(c.0 - h * co, c.1 - h * s), (c.0 + h * co, c.1 + h * s)]
 }
@@ -810,7 +810,9 @@ fn field_maps(fig: &Figure, g: &GroupSummary, rows: &[FieldRow], state: &str) ->
 fn rve_profiles(fig: &Figure, r: &super::rve::RveGroup) -> Result<Vec<u8>> {
     use super::rve::ProfilePoint as P;
     // Per side: (label, −σ_yy points, oriented Cundall u_yy points), eligible boxes only.
-    let series: Vec<(String, Vec<(f64, f64, f64)>, Vec<(f64, f64, f64)>)> = r
+    /// A curve per box size: label, (x, value, error) points of two panels.
+    type Series = (String, Vec<(f64, f64, f64)>, Vec<(f64, f64, f64)>);
+    let series: Vec<Series> = r
         .sides
         .iter()
         .map(|s| {

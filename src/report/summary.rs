@@ -63,6 +63,9 @@ use crate::analysis::AnalysisParams;
 use crate::protocol::params::ProtocolKind;
 use crate::store::write_atomic;
 
+/// Folded profiles, the job seeds they came from and the (column, value) points behind them.
+type FoldedProfiles = (Folded, Vec<u64>, Vec<(i32, f64)>);
+
 /// File name of the summary in `<output>/reduced/`.
 pub const SUMMARY_FILE: &str = "summary.json";
 
@@ -402,11 +405,7 @@ struct Tests<'a> {
 impl Tests<'_> {
     /// The folded replica profiles of a bottom-row quantity whose ensemble rows are `rows`,
     /// with the job seeds and the box x of each column.
-    fn folded(
-        &self,
-        key: &ProfileKey,
-        rows: &[&FieldRow],
-    ) -> Option<(Folded, Vec<u64>, Vec<(i32, f64)>)> {
+    fn folded(&self, key: &ProfileKey, rows: &[&FieldRow]) -> Option<FoldedProfiles> {
         let reps = self.replicas.get(key)?;
         let ok: Vec<&FieldRow> = rows.iter().filter(|r| self.eligible.ok(r)).copied().collect();
         if ok.is_empty() {

@@ -551,7 +551,8 @@ fn derivative_falls_back_to_one_sided_differences_at_the_edges() {
             .map(|k| (t.ix[k], t.iy[k]))
             .collect();
         // The neighbours the requested stencil wants, per axis, and the fallback.
-        let (wanted, fallback): (&[(i32, i32)], [[(i32, i32); 2]; 2]) = match scheme {
+        type Offsets = [[(i32, i32); 2]; 2];
+        let (wanted, fallback): (&[(i32, i32)], Offsets) = match scheme {
             DerivativeScheme::Forward => (&[(1, 0), (0, 1)], [[(-1, 0), (0, -1)]; 2]),
             DerivativeScheme::Central => {
                 (&[(1, 0), (-1, 0), (0, 1), (0, -1)], [[(1, 0), (-1, 0)], [(0, 1), (0, -1)]])
