@@ -584,7 +584,9 @@ mod tests {
             let a = random_polygon(&mut rng, &shape);
             let b0 = random_polygon(&mut rng, &shape);
             let angle = rng.uniform_in(0.0, std::f64::consts::TAU);
-            let shift = vec2(crate::math::cos(angle), crate::math::sin(angle)) * rng.uniform_in(0.5, 1.0) * 6.8e-3;
+            let shift = vec2(crate::math::cos(angle), crate::math::sin(angle))
+                * rng.uniform_in(0.5, 1.0)
+                * 6.8e-3;
             let b: Vec<Vec2> = b0.iter().map(|v| v + shift).collect();
             let reference =
                 overlap_with_hint(&a, &b, vec2(0.0, 0.0), shift, &mut SupportHint::default());
@@ -617,7 +619,8 @@ mod tests {
             let a = random_polygon(&mut rng, &shape); // centroid at the origin
             let b0 = random_polygon(&mut rng, &shape);
             let angle = rng.uniform_in(0.0, std::f64::consts::TAU);
-            let shift = vec2(0.3, 0.1) + vec2(crate::math::cos(angle), crate::math::sin(angle)) * 6.0e-3;
+            let shift =
+                vec2(0.3, 0.1) + vec2(crate::math::cos(angle), crate::math::sin(angle)) * 6.0e-3;
             let a: Vec<Vec2> = a.iter().map(|v| v + vec2(0.3, 0.1)).collect();
             let b: Vec<Vec2> = b0.iter().map(|v| v + shift).collect();
             let by_means = overlap_polygon_polygon(&a, &b);

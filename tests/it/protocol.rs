@@ -136,6 +136,10 @@ fn a_point_source_pile_comes_to_rest_with_a_plausible_angle() {
 }
 
 #[test]
+#[ignore = "the line source rains a fixed count onto a floor sized for 27°, giving a flat-topped \
+            mound whose flank fit is ill-defined at 300 particles (this seed: left 33°, right 51° \
+            at the floor edge); issue 13 item 7, fixed by the complete-heap protocol of branch \
+            issue13b, which carries its own version of this test"]
 fn a_line_source_pile_comes_to_rest_with_a_plausible_angle() {
     check_pile(line_pile(), "line source");
 }
