@@ -32,7 +32,7 @@ use serde::{Deserialize, Serialize};
 use crate::geometry::{self, ContactFrame, Overlap, SupportHint};
 use crate::math::{vec2, Vec2};
 use crate::model::params::{IntegratorParams, Material};
-use crate::model::particles::{pair_key, ContactMemory, Coords, GEAR_ORDER};
+use crate::model::particles::{pair_key, ContactMemory, Coords, Particles, GEAR_ORDER};
 use crate::model::snapshot::{ContactTable, ParticleTable, StateSnapshot};
 use crate::model::state::SimState;
 use broad_phase::NeighbourList;
@@ -577,17 +577,7 @@ impl Simulation {
         let chunk = self.rows_per_piece(self.scratch.list.pairs.len());
         let p = &self.state.particles;
         let s = &mut self.scratch;
-        let ctx = PairContext {
-            positions: &p.gear[0],
-            velocity: &s.velocity,
-            radius: &p.radius,
-            offsets: &p.vertex_offsets,
-            world: &s.world,
-            inv_mass: &p.inv_mass,
-            inv_inertia: &p.inv_inertia,
-            law: &self.law,
-            rule: self.params.material.contact_point,
-        };
+        let ctx = PairContext::new(p, &s.velocity, &s.world, &self.law, &self.params.material);
         let pieces: Vec<_> = s
             .list
             .pairs
@@ -787,17 +777,7 @@ impl Simulation {
     pub fn narrow_phase_census(&self, repeats: usize) -> NarrowPhaseCensus {
         let p = &self.state.particles;
         let s = &self.scratch;
-        let ctx = PairContext {
-            positions: &p.gear[0],
-            velocity: &s.velocity,
-            radius: &p.radius,
-            offsets: &p.vertex_offsets,
-            world: &s.world,
-            inv_mass: &p.inv_mass,
-            inv_inertia: &p.inv_inertia,
-            law: &self.law,
-            rule: self.params.material.contact_point,
-        };
+        let ctx = PairContext::new(p, &s.velocity, &s.world, &self.law, &self.params.material);
         let mut classes: [Vec<(usize, usize, PairMemory)>; 3] = Default::default();
         for (&(i, j), m) in s.list.pairs.iter().zip(&s.memory) {
             let (i, j) = (i as usize, j as usize);
@@ -856,7 +836,29 @@ enum PairEval {
     Touching { area: f64, force: ContactForce, frame: ContactFrame },
 }
 
-impl PairContext<'_> {
+impl<'a> PairContext<'a> {
+    /// The narrow phase's view of `particles` with their predicted velocities and world
+    /// vertices (scratch arrays borrowed separately from the pair slots the loop writes).
+    fn new(
+        particles: &'a Particles,
+        velocity: &'a [Coords],
+        world: &'a [Vec2],
+        law: &'a ContactLaw,
+        material: &Material,
+    ) -> Self {
+        Self {
+            positions: &particles.gear[0],
+            velocity,
+            radius: &particles.radius,
+            offsets: &particles.vertex_offsets,
+            world,
+            inv_mass: &particles.inv_mass,
+            inv_inertia: &particles.inv_inertia,
+            law,
+            rule: material.contact_point,
+        }
+    }
+
     #[inline]
     /// Narrow phase and contact law of pair (i, j) with its slot `mem` (history read; the
     /// support hint updated; the caller writes the new history).
