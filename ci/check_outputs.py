@@ -56,9 +56,11 @@ STRAIN_COLUMNS = {
         for c in ["dux_dx", "dux_dy", "duy_dx", "duy_dy", "uxx", "uyy", "uxy", "rotation"]
     },
     "flag": pl.String,
+    "x_at": pl.Float64,
+    "y_at": pl.Float64,
 }
 PANDAS_KINDS = {pl.UInt32: "uint32", pl.Int32: "int32", pl.Boolean: "bool", pl.Float64: "float64"}
-METHODS = {"cambou", "cundall", "liao", "derivative"}
+METHODS = {"cambou", "cundall", "liao", "derivative", "derivative_box_means"}
 
 failures = []
 
@@ -176,7 +178,7 @@ def check_analysis(job_dir, job):
     check(strain.height == analysis["strain_rows"], f"{spath}: {strain.height} rows, job.json says {analysis['strain_rows']}")
     check(set(boxes["state"].unique().to_list()) == {s["name"] for s in job["states"]}, f"{bpath}: states")
     check(set(strain["method"].unique().to_list()) == METHODS, f"{spath}: methods {strain['method'].unique().to_list()}")
-    ok = strain.filter(pl.col("flag") == "ok")
+    ok = strain.filter(pl.col("flag").is_in(["ok", "one_sided"]))
     check(ok.height > 0, f"{spath}: no box has a valid strain")
     check(ok.select(pl.col("uyy").is_nan().any()).item() is False, f"{spath}: NaN strain in a box flagged ok")
     check_pandas(bpath, pd.read_parquet(bpath, engine="pyarrow"), BOX_COLUMNS, boxes.height)
@@ -217,7 +219,8 @@ def check_reduced(output):
     check((reduced / "summary.json").exists(), f"{reduced}/summary.json: missing")
     check((output / "report.md").exists(), f"{output}/report.md: missing")
     # Every figure is a non-empty PNG of its kind's pixel size (IHDR width and height).
-    sizes = {"strain_uyy_": (1200, 800), "stress_": (1400, 1500), "pile_": (1800, 1000), "mu_eff_": (1200, 800)}
+    sizes = {"strain_uyy_": (1200, 800), "stress_": (1400, 1500), "pile_": (1800, 1000), "mu_eff_": (1200, 800),
+             "fields_": (1400, 1100), "rve_": (1200, 1200)}
     figures = sorted((output / "figures").glob("*.png"))
     check(len(figures) > 0, f"{output}/figures: no PNG")
     for path in figures:

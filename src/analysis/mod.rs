@@ -17,6 +17,7 @@
 //! - **Boxes** are those of [`GridSpec`]; only boxes holding at least one movable particle
 //!   appear; output rows are ordered by state or method, then iy, then ix.
 
+pub mod fabric;
 pub mod grid;
 pub mod strain;
 pub mod stress;
@@ -67,7 +68,8 @@ pub struct AnalysisParams {
     pub methods: Vec<StrainMethod>,
     /// Difference scheme of the derivative method.
     pub derivative_scheme: DerivativeScheme,
-    /// What the derivative method divides by.
+    /// What the `derivative` method divides by (default `box_centres`: h = stride, SPEC §8;
+    /// the `derivative_box_means` method always uses `box_means`).
     pub derivative_spacing: DerivativeSpacing,
     /// Fewest samples a box needs, else flag `too_few`: contacts for Cambou and Liao, particles
     /// for Cundall and for each box mean of the derivative method (default 3).
@@ -89,7 +91,7 @@ impl Default for AnalysisParams {
             stride_fraction: 1.0,
             methods: StrainMethod::ALL.to_vec(),
             derivative_scheme: DerivativeScheme::Forward,
-            derivative_spacing: DerivativeSpacing::BoxMeans,
+            derivative_spacing: DerivativeSpacing::BoxCentres,
             min_samples: 3,
             include_floor_contacts: false,
             rcond_min: 1e-8,

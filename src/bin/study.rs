@@ -187,6 +187,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
         Command::Validate { manifest, output, jobs } => {
             let plan = Plan::load(&manifest, output.as_deref())?;
             println!("{}", study::describe_plan(&plan, jobs));
+            println!("{}", study::cost::describe_cost(&plan));
             Ok(0)
         }
         Command::Schema => {
@@ -220,6 +221,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
                 summary_interval: seconds(summary_interval, "summary-interval")?,
                 abort_at_step: None,
             };
+            eprintln!("{}", study::cost::describe_cost(&plan));
             let cancel = study::cancel_on_signals()?;
             let summary = study::run_study(&plan, &opts, &cancel)?;
             eprintln!("{}", study::run::describe_summary(&summary, &manifest));

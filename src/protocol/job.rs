@@ -6,7 +6,9 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
-use super::pour::{attempt_insertion, attempt_interval, default_floor_width, PourState};
+use super::balance::{balance, Balance};
+use super::params::PourUntil;
+use super::pour::{attempt_insertion, attempt_interval, default_floor_width, HeapWatch, PourState};
 use super::repose::{angle_of_repose, AngleOfRepose};
 use super::JobSpec;
 use crate::engine::floor::add_floor;
@@ -40,6 +42,8 @@ pub struct RecordedState {
     pub name: String,
     pub snapshot: StateSnapshot,
     pub angle: AngleOfRepose,
+    /// Unbalanced forces of the movable particles.
+    pub balance: Balance,
     /// Height of the floor top, m (the RVE grid's origin).
     pub floor_top: f64,
     /// Particles removed so far because they fell off the floor.
@@ -75,6 +79,8 @@ pub struct Progress {
     pub phase: Phase,
     /// Relaxation target while ramping or relaxing.
     pub target_name: Option<String>,
+    /// Its index in `relaxation.targets`.
+    pub target_index: Option<usize>,
     /// Simulated time, s.
     pub time: f64,
     /// Movable particles present.
@@ -143,9 +149,19 @@ pub enum JobError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 enum Stage {
     Pouring(PourState),
-    Settling { since_step: u64, calm_steps: u64 },
-    Relaxing { target: usize, since_step: u64, calm_steps: u64 },
+    Settling {
+        since_step: u64,
+        calm_steps: u64,
+    },
+    Relaxing {
+        target: usize,
+        since_step: u64,
+        calm_steps: u64,
+    },
     Done,
+    /// Pouring until the heap is complete (after `Done`, so that the variants before it keep
+    /// their encoding in checkpoints).
+    Raining(PourState, HeapWatch),
 }
 
 /// The complete checkpoint payload.
@@ -223,7 +239,12 @@ pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobErro
                 sim,
                 retired: Retired::default(),
                 rng,
-                stage: Stage::Pouring(PourState::default()),
+                stage: match spec.pour_until() {
+                    PourUntil::TargetCount => Stage::Pouring(PourState::default()),
+                    PourUntil::CompleteHeap => {
+                        Stage::Raining(PourState::default(), HeapWatch::default())
+                    }
+                },
                 pre: None,
                 floor_width,
                 params,
@@ -365,6 +386,7 @@ impl Runner<'_> {
         let angle = angle_of_repose(&snapshot.particles, floor_top, self.spec.shapes.mean_diameter);
         let state = RecordedState {
             name: name.to_string(),
+            balance: balance(&snapshot),
             snapshot,
             angle,
             floor_top,
@@ -379,6 +401,7 @@ impl Runner<'_> {
         (ctl.progress)(&Progress {
             phase,
             target_name: target.map(|t| self.spec.relaxation.targets[t].name.clone()),
+            target_index: target,
             time: st.time,
             particles: self.movable(),
             target_particles: self.spec.particles,
@@ -424,17 +447,19 @@ impl Runner<'_> {
             }
             // Between steps: the protocol's hooks, in a fixed order.
             let (phase, target) = match &mut self.stage {
-                Stage::Pouring(pour) => {
+                Stage::Pouring(_) | Stage::Raining(..) => {
                     if step % interval == 0 {
-                        let present =
-                            self.sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
-                        if present >= spec.particles as usize {
+                        if self.pouring_complete() {
                             self.stage = Stage::Settling { since_step: step, calm_steps: 0 };
                             self.checkpoint(ctl)?;
                             last_checkpoint = Instant::now();
                             self.report(ctl, Phase::Settling, None);
                             continue;
                         }
+                        let (Stage::Pouring(pour) | Stage::Raining(pour, _)) = &mut self.stage
+                        else {
+                            unreachable!("pouring")
+                        };
                         attempt_insertion(
                             &mut self.sim,
                             &mut self.rng,
@@ -549,18 +574,73 @@ impl Runner<'_> {
                 self.report(ctl, phase, target);
             }
             if step % REMOVE_EVERY == 0 {
+                if let Stage::Raining(_, watch) = &mut self.stage {
+                    let p = &self.sim.state_view().particles;
+                    for k in
+                        (0..p.len()).filter(|&k| !p.fixed[k] && p.gear[0][k][1] < removal_level)
+                    {
+                        watch.spilled(p.gear[0][k][0]);
+                    }
+                }
                 self.sim.remove_below(removal_level);
             }
             self.sim.step()?;
         }
     }
 
+    /// Whether pouring is over (checked before each insertion attempt): the target count is
+    /// present, or the raining heap is complete at the end of a window (see [`HeapWatch`]).
+    fn pouring_complete(&mut self) -> bool {
+        let present = self.movable() as u64;
+        let d = self.spec.shapes.mean_diameter;
+        let window = HeapWatch::window_attempts(self.floor_width, d);
+        match &self.stage {
+            Stage::Pouring(_) => present >= self.spec.particles as u64,
+            Stage::Raining(pour, watch) => {
+                let attempts = pour.inserted + pour.waits;
+                if attempts < watch.window_start + window {
+                    return false;
+                }
+                let inserted = pour.inserted;
+                let apex = self.apex_height();
+                let Stage::Raining(_, watch) = &mut self.stage else { unreachable!("raining") };
+                watch.close_window(attempts, inserted, present, apex, d)
+            }
+            _ => false,
+        }
+    }
+
+    /// Height above the floor top of the highest vertex of a movable particle that touches
+    /// another particle (falling particles do not count), m; 0 without one.
+    fn apex_height(&mut self) -> f64 {
+        let floor_top = self.sim.state_view().floor_top;
+        let snapshot = self.sim.snapshot();
+        let c = &snapshot.contacts;
+        let touching: std::collections::BTreeSet<u32> = c.i.iter().chain(&c.j).copied().collect();
+        let p = &snapshot.particles;
+        (0..p.len())
+            .filter(|&k| !p.fixed[k] && touching.contains(&p.id[k]))
+            .flat_map(|k| p.vertices(k))
+            .map(|v| v.y - floor_top)
+            .fold(0.0, f64::max)
+    }
+
     /// Updates the count of consecutive calm steps (checked every [`CHECK_EVERY`] steps).
-    fn update_calm(&self, calm: u64, g: f64) -> u64 {
-        if self.mean_kinetic_energy() < self.rest_threshold(g) {
-            calm + CHECK_EVERY
-        } else {
-            0
+    /// With `rest.balance_tolerance` set, a step is calm only when the pile is also in static
+    /// balance: the 95th percentile of |net force|/weight below the tolerance (checked only
+    /// once the kinetic energy is below its threshold).
+    fn update_calm(&mut self, calm: u64, g: f64) -> u64 {
+        if self.mean_kinetic_energy() >= self.rest_threshold(g) {
+            return 0;
+        }
+        match self.spec.rest.balance_tolerance {
+            Some(tol)
+                if balance(&self.sim.snapshot()).p95.partial_cmp(&tol)
+                    != Some(std::cmp::Ordering::Less) =>
+            {
+                0
+            }
+            _ => calm + CHECK_EVERY,
         }
     }
 
@@ -588,7 +668,15 @@ impl Runner<'_> {
 
     /// Why the pile is not at rest, for a timeout's message: the mean kinetic energy against the
     /// threshold, and where the most energetic particle is and how fast it moves.
-    fn restlessness(&self, g: f64) -> String {
+    fn restlessness(&mut self, g: f64) -> String {
+        let unbalanced = match self.spec.rest.balance_tolerance {
+            Some(tol) => format!(
+                "; the 95th percentile of |net force|/weight is {:.3} against the tolerance {tol} \
+                 (`rest.balance_tolerance`)",
+                balance(&self.sim.snapshot()).p95
+            ),
+            None => String::new(),
+        };
         let st = self.sim.state_view();
         let p = &st.particles;
         let movable: Vec<usize> = (0..p.len()).filter(|&k| !p.fixed[k]).collect();
@@ -601,7 +689,7 @@ impl Runner<'_> {
         format!(
             ": mean kinetic energy {:.2e} J/m per particle against the threshold {:.2e}; the most \
              energetic particle, id {}, at x = {:.4} m, y = {:.4} m, moves at {:.2e} m/s and \
-             turns at {:.2e} rad/s, {:.0} % of the total (see `rest.ignore_most_energetic`)",
+             turns at {:.2e} rad/s, {:.0} % of the total (see `rest.ignore_most_energetic`){}",
             self.mean_kinetic_energy(),
             self.rest_threshold(g),
             p.id[k],
@@ -610,6 +698,7 @@ impl Runner<'_> {
             crate::math::hypot(v[0], v[1]) * inv_dt,
             v[2].abs() * inv_dt,
             100.0 * energy(k) / total.max(f64::MIN_POSITIVE),
+            unbalanced,
         )
     }
 

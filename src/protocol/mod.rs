@@ -5,22 +5,31 @@
 //! whatever the thread count and however often it was interrupted and resumed from a
 //! checkpoint.
 
+mod balance;
 mod job;
 pub mod params;
 mod pour;
 mod repose;
 
+pub use balance::{balance, unbalanced_ratios, Balance, BALANCE_PERCENTILE};
 pub use job::{
     check_time_step, run_job, JobControl, JobError, JobOutput, Phase, Progress, RecordedState,
     StateSink,
 };
+pub use pour::default_floor_width;
 pub use repose::{angle_of_repose, AngleOfRepose};
+
+/// Insertion attempts per completeness window of a line source raining until its heap is
+/// complete, on a floor `floor_width` m wide (see [`params::PourUntil::CompleteHeap`]).
+pub fn heap_window_attempts(floor_width: f64, spec: &JobSpec) -> u64 {
+    pour::HeapWatch::window_attempts(floor_width, spec.shapes.mean_diameter)
+}
 
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::model::params::{IntegratorParams, Material, ShapeParams, STANDARD_GRAVITY};
-use params::{PourParams, ProtocolKind, RelaxationParams, RestParams};
+use params::{PourParams, PourUntil, ProtocolKind, RelaxationParams, RestParams};
 
 /// Everything that defines one job (one replica of one group), fully resolved.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -40,6 +49,26 @@ pub struct JobSpec {
     pub pour: PourParams,
     pub rest: RestParams,
     pub relaxation: RelaxationParams,
+}
+
+impl JobSpec {
+    /// When pouring stops: `pour.until`, or the protocol's default.
+    pub fn pour_until(&self) -> PourUntil {
+        self.pour.until.unwrap_or(match self.protocol {
+            ProtocolKind::PointSource => PourUntil::TargetCount,
+            ProtocolKind::LineSource => PourUntil::CompleteHeap,
+        })
+    }
+
+    /// Writes the protocol-dependent defaults that changed the meaning of an unset field into
+    /// the spec, so that the job id (a hash of the spec) tells the piles apart: a line source
+    /// without `pour.until` gets `complete_heap`. The point source's default, `target_count`,
+    /// stays unset, as it always was.
+    pub fn resolve_protocol_defaults(&mut self) {
+        if self.protocol == ProtocolKind::LineSource && self.pour.until.is_none() {
+            self.pour.until = Some(PourUntil::CompleteHeap);
+        }
+    }
 }
 
 impl Default for JobSpec {

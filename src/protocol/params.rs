@@ -14,6 +14,19 @@ pub enum ProtocolKind {
     LineSource,
 }
 
+/// When pouring stops (SPEC §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PourUntil {
+    /// Once the target number of particles is present (the point source's default).
+    TargetCount,
+    /// Once the heap is complete: over two consecutive windows of 4·W/d insertion attempts
+    /// (W the floor width) the apex rose by less than one mean diameter, less than 10 % of the
+    /// inserted particles stayed, and particles spilled off both floor edges. The count that
+    /// remains is the pile's (the line source's default).
+    CompleteHeap,
+}
+
 /// Pouring (SPEC §5).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
@@ -35,6 +48,11 @@ pub struct PourParams {
     pub removal_depth: f64,
     /// Longest simulated pouring time in s before the job fails.
     pub max_time: f64,
+    /// When pouring stops; `null` picks the protocol's default: `target_count` for the point
+    /// source, `complete_heap` for the line source (a study's plan writes the line source's
+    /// choice into the job's parameters, so its job ids say which rule made the pile).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub until: Option<PourUntil>,
 }
 
 impl Default for PourParams {
@@ -47,6 +65,7 @@ impl Default for PourParams {
             source_width: 1.0,
             removal_depth: 2.0,
             max_time: 600.0,
+            until: None,
         }
     }
 }
@@ -68,6 +87,12 @@ pub struct RestParams {
     /// rest; 1 or 2 here lets such a pile finish.
     #[serde(skip_serializing_if = "is_zero")]
     pub ignore_most_energetic: u32,
+    /// Static balance as part of the criterion (default `null`: not required): at rest also
+    /// needs the 95th percentile over movable particles of |net force|/weight (net force =
+    /// contact forces + weight; PFC's unbalanced-force ratio per particle) below this
+    /// tolerance, e.g. 0.1. The measure is reported per state in `job.json` either way.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub balance_tolerance: Option<f64>,
 }
 
 fn is_zero(n: &u32) -> bool {
@@ -81,6 +106,7 @@ impl Default for RestParams {
             hold_time: 0.05,
             max_time: 30.0,
             ignore_most_energetic: 0,
+            balance_tolerance: None,
         }
     }
 }

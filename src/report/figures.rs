@@ -34,6 +34,10 @@ pub const PROFILE_SIZE: (u32, u32) = (1200, 800);
 pub const STRESS_MAP_SIZE: (u32, u32) = (1400, 1500);
 /// Pixel size of a pile picture.
 pub const PILE_SIZE: (u32, u32) = (1800, 1000);
+/// Pixel height of an RVE-size figure (two profile panels stacked, `PROFILE_SIZE` wide).
+pub const RVE_HEIGHT: u32 = 1200;
+/// Pixel size of a field-map figure (two panels stacked).
+pub const FIELD_MAP_SIZE: (u32, u32) = (1400, 1100);
 /// Pixel size of a μ_eff histogram figure.
 pub const MU_EFF_SIZE: (u32, u32) = (1200, 800);
 
@@ -62,6 +66,11 @@ pub enum FigureKind {
     Pile { group: String, job_id: String, state: String },
     /// μ_eff distributions of every state of a group.
     MuEff { group: String },
+    /// The fields that explain a dip, one state: major principal stress axes over the box
+    /// mobilisation, fabric directions over the fabric anisotropy.
+    FieldMaps { group: String, state: String },
+    /// Bottom-row −σ_yy and Cundall u_yy at the RVE sides of [`super::rve::RVE_SIDES`].
+    RveProfiles { group: String },
 }
 
 /// A planned or drawn figure.
@@ -95,6 +104,20 @@ fn protocol_words(g: &GroupSummary) -> &'static str {
 /// without drawing them.
 pub fn figure_plan(summary: &ReduceSummary) -> Vec<Figure> {
     let mut out = Vec::new();
+    for r in summary.rve.iter().filter(|r| !r.sides.is_empty()) {
+        out.push(Figure {
+            file: format!("{FIGURES_DIR}/rve_{}.png", file_part(&r.group)),
+            kind: FigureKind::RveProfiles { group: r.group.clone() },
+            caption: format!(
+                "Group {}: bottom-row −σ_yy (compression positive, top) and Cundall u_yy of the \
+                 first increment (oriented, bottom) with boxes of side 8, 12 and 16 mean \
+                 diameters, mean ± one standard error over the piles, eligible boxes only.",
+                r.group
+            ),
+            width: PROFILE_SIZE.0,
+            height: RVE_HEIGHT,
+        });
+    }
     for g in &summary.groups {
         if g.used_jobs.is_empty() {
             continue;
@@ -140,6 +163,25 @@ pub fn figure_plan(summary: &ReduceSummary) -> Vec<Figure> {
                 ),
                 width: STRESS_MAP_SIZE.0,
                 height: STRESS_MAP_SIZE.1,
+            });
+        }
+        for s in &g.states {
+            out.push(Figure {
+                file: format!("{FIGURES_DIR}/fields_{group}_{}.png", file_part(&s.state)),
+                kind: FigureKind::FieldMaps { group: g.group.clone(), state: s.state.clone() },
+                caption: format!(
+                    "State {}, group {} ({}), mean of {piles}. Top: mean contact mobilisation \
+                     μ_eff per box (colour) and the major (most compressive) principal stress \
+                     axis of the mean box stress (black bars; vertical = no tilt; arching under \
+                     an apex shows as axes tilting away from the vertical). Bottom: contact \
+                     fabric anisotropy a = 2(F₁ − F₂) of F = ⟨n⊗n⟩ (colour) and the fabric's \
+                     principal direction (black bars, length ∝ a).",
+                    s.state,
+                    g.group,
+                    protocol_words(g)
+                ),
+                width: FIELD_MAP_SIZE.0,
+                height: FIELD_MAP_SIZE.1,
             });
         }
         let job = &g.used_jobs[0];
@@ -195,6 +237,11 @@ pub fn write_figures(
                 strain_profile(fig, group(g), &rows, from_state, to_state)?
             }
             FigureKind::StressMaps { group: g, state } => stress_maps(fig, group(g), &rows, state)?,
+            FigureKind::FieldMaps { group: g, state } => field_maps(fig, group(g), &rows, state)?,
+            FigureKind::RveProfiles { group: g } => {
+                let r = summary.rve.iter().find(|r| r.group == *g).expect("planned from it");
+                rve_profiles(fig, r)?
+            }
             FigureKind::Pile { group: g, job_id, state } => {
                 let dir = job_dir(jobs, job_id)?;
                 pile(fig, group(g), &dir.join(state))?
@@ -311,11 +358,12 @@ fn pad(lo: f64, hi: f64, f: f64) -> (f64, f64) {
     (lo - f * span, hi + f * span)
 }
 
-const METHOD_COLOURS: [RGBColor; 4] = [
+const METHOD_COLOURS: [RGBColor; 5] = [
     RGBColor(0x1f, 0x77, 0xb4),
     RGBColor(0xff, 0x7f, 0x0e),
     RGBColor(0x2c, 0xa0, 0x2c),
     RGBColor(0xd6, 0x27, 0x28),
+    RGBColor(0x94, 0x67, 0xbd),
 ];
 
 fn method_colour(m: FieldMethod) -> RGBColor {
@@ -323,7 +371,8 @@ fn method_colour(m: FieldMethod) -> RGBColor {
         FieldMethod::Cambou => METHOD_COLOURS[0],
         FieldMethod::Cundall => METHOD_COLOURS[1],
         FieldMethod::Liao => METHOD_COLOURS[2],
-        FieldMethod::Derivative | FieldMethod::Stress => METHOD_COLOURS[3],
+        FieldMethod::Derivative | FieldMethod::Stress | FieldMethod::Fabric => METHOD_COLOURS[3],
+        FieldMethod::DerivativeBoxMeans => METHOD_COLOURS[4],
     }
 }
 
@@ -658,6 +707,194 @@ fn stress_maps(fig: &Figure, g: &GroupSummary, rows: &[FieldRow], state: &str) -
                 )
             }))?;
             colour_bar(&bar_area, &scale, &format!("{name} (N/m)"))?;
+        }
+        Ok(())
+    })
+}
+
+// ------------------------------------------------------------------------------------------
+// Field maps (issue 13: what explains a dip)
+
+/// A bar of length `len` through `c` along the axis at `angle_deg` from +x.
+fn axis_bar(c: (f64, f64), angle_deg: f64, len: f64) -> Vec<(f64, f64)> {
+    let (s, co) = crate::math::sin_cos(angle_deg.to_radians());
+    let h = 0.5 * len;
+    vec![(c.0 - h * co, c.1 - h * s), (c.0 + h * co, c.1 + h * s)]
+}
+
+fn field_maps(fig: &Figure, g: &GroupSummary, rows: &[FieldRow], state: &str) -> Result<Vec<u8>> {
+    let eligible = eligibility(g, rows);
+    // Eligibility by the box's stress rows (the solid fraction test of the state).
+    let ok_box = |r: &FieldRow| {
+        rows.iter().any(|s| {
+            s.group == g.group
+                && s.method == FieldMethod::Stress
+                && s.from_state == state
+                && s.component == Component::Syy
+                && s.ix == r.ix
+                && s.iy == r.iy
+                && eligible.ok(s)
+        })
+    };
+    let of = |m: FieldMethod, c: Component| -> Vec<&FieldRow> {
+        rows.iter()
+            .filter(|r| {
+                r.group == g.group
+                    && r.method == m
+                    && r.from_state == state
+                    && r.component == c
+                    && r.mean.is_finite()
+                    && ok_box(r)
+            })
+            .collect()
+    };
+    let tilt = of(FieldMethod::Stress, Component::MajorTilt);
+    let mu = of(FieldMethod::Fabric, Component::MuEff);
+    let aniso = of(FieldMethod::Fabric, Component::FabricAnisotropy);
+    let angle = of(FieldMethod::Fabric, Component::FabricAngle);
+    let all: Vec<&FieldRow> = tilt.iter().chain(&mu).chain(&aniso).copied().collect();
+    let stride = stride_of(&all);
+    let (xlo, xhi, yhi) = all.iter().fold((f64::INFINITY, f64::NEG_INFINITY, 0.0f64), |a, r| {
+        (a.0.min(r.x - 0.5 * stride), a.1.max(r.x + 0.5 * stride), a.2.max(r.y + 0.5 * stride))
+    });
+    let (xlo, xhi) = if xlo < xhi { (xlo, xhi) } else { (-1.0, 1.0) };
+    let ylo = all.iter().map(|r| r.y - 0.5 * stride).fold(f64::INFINITY, f64::min);
+    let ylo = if ylo.is_finite() { ylo.min(0.0) } else { 0.0 };
+    let yhi = if yhi > ylo { yhi } else { ylo + 1.0 };
+    let a_max = aniso.iter().map(|r| r.mean).fold(0.0f64, f64::max).max(f64::MIN_POSITIVE);
+    let title = format!(
+        "Fields behind the dip, state {state}, group {} ({}), mean of {} piles",
+        g.group,
+        protocol_words(g),
+        g.jobs.used
+    );
+    render(fig, |root| {
+        let body = root.margin(14, 0, 0, 0).titled(&title, font(30))?;
+        let panels = body.split_evenly((2, 1));
+        let square = |r: &FieldRow, colour: RGBColor| {
+            let h = 0.5 * stride;
+            Rectangle::new([(r.x - h, r.y - h), (r.x + h, r.y + h)], colour.filled())
+        };
+        // Top: μ_eff and the major principal stress axes.
+        let (map_area, bar_area) = panels[0].split_horizontally(panels[0].dim_in_pixel().0 - 190);
+        let scale = ColourScale::fit(ColourMap::Sequential, mu.iter().map(|r| r.mean));
+        let caption = "mean μ_eff (colour), major principal stress axis (bars)";
+        let mut chart = map_chart(&map_area, caption, 24, 12, (xlo, xhi, ylo, yhi))?;
+        chart.draw_series(mu.iter().map(|r| square(r, scale.colour(r.mean))))?;
+        chart.draw_series(tilt.iter().map(|r| {
+            PathElement::new(
+                axis_bar((r.x, r.y), 90.0 + r.mean, 0.8 * stride),
+                BLACK.stroke_width(3),
+            )
+        }))?;
+        colour_bar(&bar_area, &scale, "mean μ_eff")?;
+        // Bottom: fabric anisotropy and direction.
+        let (map_area, bar_area) = panels[1].split_horizontally(panels[1].dim_in_pixel().0 - 190);
+        let scale = ColourScale::fit(ColourMap::Sequential, aniso.iter().map(|r| r.mean));
+        let caption = "fabric anisotropy a (colour), fabric direction (bars, length ∝ a)";
+        let mut chart = map_chart(&map_area, caption, 24, 12, (xlo, xhi, ylo, yhi))?;
+        chart.draw_series(aniso.iter().map(|r| square(r, scale.colour(r.mean))))?;
+        chart.draw_series(aniso.iter().filter_map(|r| {
+            let th = angle.iter().find(|a| a.ix == r.ix && a.iy == r.iy)?.mean;
+            let len = 0.9 * stride * r.mean / a_max;
+            Some(PathElement::new(axis_bar((r.x, r.y), th, len), BLACK.stroke_width(3)))
+        }))?;
+        colour_bar(&bar_area, &scale, "a = 2(F₁ − F₂)")?;
+        Ok(())
+    })
+}
+
+// ------------------------------------------------------------------------------------------
+// RVE-size convergence
+
+fn rve_profiles(fig: &Figure, r: &super::rve::RveGroup) -> Result<Vec<u8>> {
+    use super::rve::ProfilePoint as P;
+    // Per side: (label, −σ_yy points, oriented Cundall u_yy points), eligible boxes only.
+    /// A curve per box size: label, (x, value, error) points of two panels.
+    type Series = (String, Vec<(f64, f64, f64)>, Vec<(f64, f64, f64)>);
+    let series: Vec<Series> = r
+        .sides
+        .iter()
+        .map(|s| {
+            let pts = |v: &[P], f: f64| -> Vec<(f64, f64, f64)> {
+                v.iter()
+                    .filter(|p| p.eligible)
+                    .map(|p| (p.x, f * p.mean, p.sem.unwrap_or(0.0)))
+                    .collect()
+            };
+            let cundall = s.uyy.iter().find(|m| m.method == FieldMethod::Cundall);
+            let c = cundall.map_or(Vec::new(), |m| m.points.clone());
+            let sum: f64 = c.iter().filter(|p| p.eligible).map(|p| p.mean).sum();
+            let sign = if sum >= 0.0 { 1.0 } else { -1.0 };
+            (format!("L = {}·d", s.side_diameters), pts(&s.syy, -1.0), pts(&c, sign))
+        })
+        .collect();
+    let title = format!("Group {}: bottom row at three RVE sizes", r.group);
+    render(fig, |root| {
+        let body = root.margin(10, 0, 0, 0).titled(&title, font(30))?;
+        let panels = body.split_evenly((2, 1));
+        for (k, (area, desc)) in
+            panels.iter().zip(["−σ_yy (N/m)", "Cundall u_yy, oriented"]).enumerate()
+        {
+            let all: Vec<(f64, f64, f64)> = series
+                .iter()
+                .flat_map(|s| if k == 0 { s.1.clone() } else { s.2.clone() })
+                .collect();
+            let (xlo, xhi) = all
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| (a.min(p.0), b.max(p.0)));
+            let (xlo, xhi) = if xlo < xhi { pad(xlo, xhi, 0.08) } else { (-1.0, 1.0) };
+            let (ylo, yhi) =
+                all.iter().fold((0.0f64, 0.0f64), |(a, b), p| (a.min(p.1 - p.2), b.max(p.1 + p.2)));
+            let e = if k == 0 { 0 } else { exponent_for(ylo.abs().max(yhi.abs())) };
+            let scale = 10f64.powi(-e);
+            let (ylo, yhi) = pad(ylo * scale, yhi * scale, 0.08);
+            let (ylo, yhi) = if ylo < yhi { (ylo, yhi) } else { (-1.0, 1.0) };
+            let mut chart = ChartBuilder::on(area)
+                .margin(20)
+                .x_label_area_size(60)
+                .y_label_area_size(110)
+                .build_cartesian_2d(xlo..xhi, ylo..yhi)?;
+            chart
+                .configure_mesh()
+                .x_desc("x (m), pile axis at x = 0")
+                .y_desc(format!("{desc}{}", times_ten(e)))
+                .label_style(font(18))
+                .axis_desc_style(font(22))
+                .x_label_formatter(&|v| tick(*v))
+                .y_label_formatter(&|v| tick(*v))
+                .light_line_style(RGBColor(238, 238, 238))
+                .max_light_lines(2)
+                .draw()?;
+            for (j, s) in series.iter().enumerate() {
+                let pts = if k == 0 { &s.1 } else { &s.2 };
+                let colour = STATE_COLOURS[j % STATE_COLOURS.len()];
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        pts.iter().map(|p| (p.0, p.1 * scale)).collect::<Vec<_>>(),
+                        colour.stroke_width(3),
+                    )))?
+                    .label(s.0.clone())
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(3))
+                    });
+                chart.draw_series(pts.iter().map(|p| {
+                    PathElement::new(
+                        vec![(p.0, (p.1 - p.2) * scale), (p.0, (p.1 + p.2) * scale)],
+                        colour.stroke_width(2),
+                    )
+                }))?;
+                chart.draw_series(
+                    pts.iter().map(|p| Circle::new((p.0, p.1 * scale), 4, colour.filled())),
+                )?;
+            }
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperRight)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(font(18))
+                .draw()?;
         }
         Ok(())
     })

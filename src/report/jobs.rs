@@ -31,6 +31,7 @@ pub fn job_records(plan: &Plan) -> Vec<JobRecord> {
                             left_deg: s.angle_of_repose.left_deg,
                             right_deg: s.angle_of_repose.right_deg,
                             mean_deg: s.angle_of_repose.mean_deg,
+                            triangle_mean_deg: s.angle_of_repose.triangle_mean_deg,
                         })
                         .collect();
                     (r.status == JobStatus::Done, failure, states)
@@ -47,6 +48,8 @@ pub fn job_records(plan: &Plan) -> Vec<JobRecord> {
                 done,
                 failure,
                 states,
+                seed: job.spec.seed,
+                analysis: Some(job.analysis.clone()),
             }
         })
         .collect()

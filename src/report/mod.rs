@@ -39,11 +39,13 @@
 //! positive). Figures and the dip measures show −u_yy and −σ (compression positive) and say so.
 
 pub mod colour;
+pub mod dip;
 pub mod figures;
 pub mod jobs;
 pub mod reduce;
 #[allow(clippy::module_inception)]
 pub mod report;
+pub mod rve;
 pub mod summary;
 
 use std::path::{Path, PathBuf};
@@ -85,6 +87,12 @@ pub struct JobRecord {
     pub failure: Option<String>,
     /// What was measured on each recorded state, in recording order ("pre" first).
     pub states: Vec<JobStateRecord>,
+    /// The job's simulation seed (seeds the dip bootstrap; 0 when unknown).
+    #[serde(default)]
+    pub seed: u64,
+    /// The analysis settings the job's tables were made with, when known.
+    #[serde(default)]
+    pub analysis: Option<crate::analysis::AnalysisParams>,
 }
 
 /// Measurements of one recorded state of a job, as stored in `job.json`.
@@ -100,6 +108,10 @@ pub struct JobStateRecord {
     pub left_deg: Option<f64>,
     pub right_deg: Option<f64>,
     pub mean_deg: Option<f64>,
+    /// Triangle base angle of the state (mean of left and right), degrees; `None` when
+    /// undefined or not recorded.
+    #[serde(default)]
+    pub triangle_mean_deg: Option<f64>,
 }
 
 /// What produced a reduced quantity: the `method` column of the reduced tables.
@@ -113,12 +125,21 @@ pub enum FieldMethod {
     Cundall,
     Liao,
     Derivative,
+    /// The derivative method with the boxes' mean positions as spacing.
+    DerivativeBoxMeans,
+    /// Contact fabric and mobilisation of one state (components `fabric_*`, `mu_eff`).
+    Fabric,
 }
 
 impl FieldMethod {
-    /// The four strain methods, in output order.
-    pub const STRAINS: [FieldMethod; 4] =
-        [FieldMethod::Cambou, FieldMethod::Cundall, FieldMethod::Liao, FieldMethod::Derivative];
+    /// The strain methods, in output order.
+    pub const STRAINS: [FieldMethod; 5] = [
+        FieldMethod::Cambou,
+        FieldMethod::Cundall,
+        FieldMethod::Liao,
+        FieldMethod::Derivative,
+        FieldMethod::DerivativeBoxMeans,
+    ];
 
     /// Name as stored in the `method` column.
     pub fn as_str(self) -> &'static str {
@@ -128,14 +149,14 @@ impl FieldMethod {
             FieldMethod::Cundall => "cundall",
             FieldMethod::Liao => "liao",
             FieldMethod::Derivative => "derivative",
+            FieldMethod::DerivativeBoxMeans => "derivative_box_means",
+            FieldMethod::Fabric => "fabric",
         }
     }
 
     /// Parses a `method` column value.
     pub fn parse(s: &str) -> Option<Self> {
-        [Self::Stress, Self::Cambou, Self::Cundall, Self::Liao, Self::Derivative]
-            .into_iter()
-            .find(|m| m.as_str() == s)
+        [Self::Stress, Self::Fabric].into_iter().chain(Self::STRAINS).find(|m| m.as_str() == s)
     }
 
     /// Name for figure legends and the report.
@@ -146,6 +167,8 @@ impl FieldMethod {
             FieldMethod::Cundall => "Cundall",
             FieldMethod::Liao => "Liao",
             FieldMethod::Derivative => "derivative",
+            FieldMethod::DerivativeBoxMeans => "derivative (box means)",
+            FieldMethod::Fabric => "fabric",
         }
     }
 }
@@ -157,6 +180,7 @@ impl From<StrainMethod> for FieldMethod {
             StrainMethod::Cundall => FieldMethod::Cundall,
             StrainMethod::Liao => FieldMethod::Liao,
             StrainMethod::Derivative => FieldMethod::Derivative,
+            StrainMethod::DerivativeBoxMeans => FieldMethod::DerivativeBoxMeans,
         }
     }
 }
@@ -179,6 +203,20 @@ pub enum Component {
     Syx,
     /// Σ A_p / L² of the box (fields only).
     SolidFraction,
+    /// Tilt from the vertical of the major (most compressive) principal axis of the
+    /// ensemble-mean box stress, degrees in (−90, 90], counter-clockwise positive (fields
+    /// only; method `stress`; derived from the means, sem NaN).
+    MajorTilt,
+    /// Fabric tensor F = ⟨n ⊗ n⟩ over the box's contacts (method `fabric`, fields only).
+    FabricXx,
+    FabricXy,
+    FabricYy,
+    /// Anisotropy a = 2(F₁ − F₂) and direction of F₁ (degrees in (−90, 90] from +x) of the
+    /// ensemble-mean fabric tensor (derived from the means, sem NaN).
+    FabricAnisotropy,
+    FabricAngle,
+    /// Mean contact mobilisation μ_eff = |F_t|/F_n of the box (method `fabric`).
+    MuEff,
 }
 
 impl Component {
@@ -188,6 +226,19 @@ impl Component {
     /// Stress-table components, in output order.
     pub const STRESS: [Component; 5] =
         [Component::Sxx, Component::Syy, Component::Sxy, Component::Syx, Component::SolidFraction];
+    /// Per-replica fabric components (method `fabric`), in output order.
+    pub const FABRIC: [Component; 4] =
+        [Component::FabricXx, Component::FabricXy, Component::FabricYy, Component::MuEff];
+    /// The components of the explanatory fields (issue 13), fields only.
+    pub const FIELDS: [Component; 7] = [
+        Component::MajorTilt,
+        Component::FabricXx,
+        Component::FabricXy,
+        Component::FabricYy,
+        Component::FabricAnisotropy,
+        Component::FabricAngle,
+        Component::MuEff,
+    ];
 
     /// Name as stored in the `component` column.
     pub fn as_str(self) -> &'static str {
@@ -201,23 +252,47 @@ impl Component {
             Component::Sxy => "sxy",
             Component::Syx => "syx",
             Component::SolidFraction => "solid_fraction",
+            Component::MajorTilt => "major_tilt",
+            Component::FabricXx => "fabric_xx",
+            Component::FabricXy => "fabric_xy",
+            Component::FabricYy => "fabric_yy",
+            Component::FabricAnisotropy => "fabric_anisotropy",
+            Component::FabricAngle => "fabric_angle",
+            Component::MuEff => "mu_eff",
         }
     }
 
     /// Parses a `component` column value.
     pub fn parse(s: &str) -> Option<Self> {
-        Self::STRAIN.into_iter().chain(Self::STRESS).find(|c| c.as_str() == s)
+        Self::STRAIN.into_iter().chain(Self::STRESS).chain(Self::FIELDS).find(|c| c.as_str() == s)
     }
 
     /// True for the six components of `profiles.parquet`.
     pub fn in_profiles(self) -> bool {
-        !matches!(self, Component::Rotation | Component::Syx | Component::SolidFraction)
+        matches!(
+            self,
+            Component::Uxx
+                | Component::Uyy
+                | Component::Uxy
+                | Component::Sxx
+                | Component::Syy
+                | Component::Sxy
+        )
     }
 
     /// Unit of the stored value.
     pub fn unit(self) -> &'static str {
         match self {
-            Component::Uxx | Component::Uyy | Component::Uxy | Component::SolidFraction => "1",
+            Component::Uxx
+            | Component::Uyy
+            | Component::Uxy
+            | Component::SolidFraction
+            | Component::FabricXx
+            | Component::FabricXy
+            | Component::FabricYy
+            | Component::FabricAnisotropy
+            | Component::MuEff => "1",
+            Component::MajorTilt | Component::FabricAngle => "deg",
             Component::Rotation => "rad",
             Component::Sxx | Component::Syy | Component::Sxy | Component::Syx => "N/m",
         }

@@ -163,18 +163,23 @@ pub fn reduce(output_dir: &Path, jobs: &[JobRecord]) -> Result<ReduceSummary> {
     }
 
     let mut fields: BTreeMap<Key, Acc> = BTreeMap::new();
+    let mut replicas = summary::ReplicaProfiles::new();
     let mut used: Vec<&JobRecord> = Vec::new();
     let mut unreadable: Vec<(&JobRecord, String)> = Vec::new();
     for job in jobs.iter().copied().filter(|j| j.done) {
         match read_job_tables(&job.dir) {
             Ok(tables) => {
                 accumulate(&mut fields, &job.group, &tables)?;
+                accumulate_fabric(&mut fields, &job.group, &job_fabric(job, &tables))?;
+                bottom_profiles(&mut replicas, job, &tables);
                 used.push(job);
             }
             Err(e) => unreadable.push((job, e.to_string())),
         }
     }
-    let rows: Vec<FieldRow> = fields.into_iter().map(|(k, acc)| finish(k, acc)).collect();
+    let mut rows: Vec<FieldRow> = fields.into_iter().map(|(k, acc)| finish(k, acc)).collect();
+    rows.extend(derived_rows(&rows));
+    rows.sort_by(|a, b| row_key(a).cmp(&row_key(b)));
 
     let reduced = output_dir.join(REDUCED_DIR);
     create_dir(&reduced)?;
@@ -191,7 +196,8 @@ pub fn reduce(output_dir: &Path, jobs: &[JobRecord]) -> Result<ReduceSummary> {
         .iter()
         .map(|(j, reason)| JobProblem { job_id: j.job_id.clone(), reason: reason.clone() })
         .collect();
-    let summary = summary::summarise(&jobs, &used, &problems, &rows)?;
+    let rve = super::rve::rve_convergence(&used);
+    let summary = summary::summarise(&jobs, &used, &problems, &rows, &replicas, rve)?;
     summary::write_summary(output_dir, &summary)?;
     Ok(summary)
 }
@@ -240,6 +246,158 @@ fn accumulate(fields: &mut BTreeMap<Key, Acc>, group: &str, tables: &JobTables) 
         }
     }
     Ok(())
+}
+
+/// One box's fabric and mobilisation in one state of one job.
+struct FabricRow {
+    state: String,
+    ix: i32,
+    iy: i32,
+    bounds: Bounds,
+    /// In the order of [`Component::FABRIC`].
+    values: [f64; 4],
+}
+
+/// The fabric rows of every state of a job whose stored state can be read, on the job's RVE
+/// grid as its `boxes.parquet` records it: L = x1 − x0, floor top = y0 of the bottom row,
+/// stride = `stride_fraction`·L from the job's analysis settings (1 when unknown). A state
+/// that cannot be read contributes nothing (the job is still used for the other quantities).
+fn job_fabric(job: &JobRecord, tables: &JobTables) -> Vec<FabricRow> {
+    let stride_fraction = job.analysis.as_ref().map_or(1.0, |a| a.stride_fraction);
+    let mut states: Vec<&str> = tables.boxes.iter().map(|b| b.state.as_str()).collect();
+    states.dedup();
+    let mut out = Vec::new();
+    for state in states {
+        let boxes: Vec<&BoxRow> = tables.boxes.iter().filter(|b| b.state == state).collect();
+        let Some(bottom) = boxes.iter().find(|b| b.iy == 0) else { continue };
+        let side = bottom.bounds[2] - bottom.bounds[0];
+        let grid = crate::analysis::GridSpec {
+            side,
+            stride: stride_fraction * side,
+            floor_top: bottom.bounds[1],
+        };
+        let Ok((snap, _)) = crate::store::read_state(&job.dir.join(state)) else { continue };
+        let named = crate::analysis::NamedState { name: state, state: &snap };
+        let Ok(t) = crate::analysis::fabric::box_fabric(named, &grid) else { continue };
+        for k in 0..t.ix.len() {
+            let Some(b) = boxes.iter().find(|b| b.ix == t.ix[k] && b.iy == t.iy[k]) else {
+                continue;
+            };
+            out.push(FabricRow {
+                state: state.to_owned(),
+                ix: t.ix[k],
+                iy: t.iy[k],
+                bounds: b.bounds,
+                values: [t.fxx[k], t.fxy[k], t.fyy[k], t.mu_eff[k]],
+            });
+        }
+    }
+    out
+}
+
+/// Adds one job's fabric values to the accumulators.
+fn accumulate_fabric(
+    fields: &mut BTreeMap<Key, Acc>,
+    group: &str,
+    rows: &[FabricRow],
+) -> Result<()> {
+    for row in rows {
+        for (component, &v) in Component::FABRIC.iter().zip(&row.values) {
+            let key = Key {
+                group: group.to_owned(),
+                method: FieldMethod::Fabric,
+                from_state: row.state.clone(),
+                to_state: None,
+                component: *component,
+                iy: row.iy,
+                ix: row.ix,
+            };
+            push(fields, key, row.bounds, v)?;
+        }
+    }
+    Ok(())
+}
+
+/// Sort key of a finished row (the table order).
+fn row_key(r: &FieldRow) -> (&str, FieldMethod, &str, Option<&str>, Component, i32, i32) {
+    (&r.group, r.method, &r.from_state, r.to_state.as_deref(), r.component, r.iy, r.ix)
+}
+
+/// Rows derived from ensemble means (sem NaN, n the fewest replicas of the inputs): the major
+/// principal stress tilt of each stress box, the fabric anisotropy and direction of each
+/// fabric box.
+fn derived_rows(rows: &[FieldRow]) -> Vec<FieldRow> {
+    use crate::analysis::fabric::{fabric_anisotropy, major_stress_tilt};
+    let mut by_box: BTreeMap<(&str, FieldMethod, &str, i32, i32), Vec<&FieldRow>> = BTreeMap::new();
+    for r in rows.iter().filter(|r| r.to_state.is_none()) {
+        by_box.entry((&r.group, r.method, &r.from_state, r.iy, r.ix)).or_default().push(r);
+    }
+    let mut out = Vec::new();
+    for ((_, method, _, _, _), members) in by_box {
+        let get = |c: Component| members.iter().find(|r| r.component == c).copied();
+        let derive = |from: &FieldRow, component: Component, mean: f64, n: u32| FieldRow {
+            component,
+            mean,
+            sem: f64::NAN,
+            n,
+            ..from.clone()
+        };
+        match method {
+            FieldMethod::Stress => {
+                let (Some(a), Some(b), Some(c), Some(d)) = (
+                    get(Component::Sxx),
+                    get(Component::Sxy),
+                    get(Component::Syx),
+                    get(Component::Syy),
+                ) else {
+                    continue;
+                };
+                let n = a.n.min(b.n).min(c.n).min(d.n);
+                let tilt = major_stress_tilt(a.mean, b.mean, c.mean, d.mean);
+                if tilt.is_finite() {
+                    out.push(derive(a, Component::MajorTilt, tilt, n));
+                }
+            }
+            FieldMethod::Fabric => {
+                let (Some(a), Some(b), Some(d)) =
+                    (get(Component::FabricXx), get(Component::FabricXy), get(Component::FabricYy))
+                else {
+                    continue;
+                };
+                let n = a.n.min(b.n).min(d.n);
+                let (aniso, angle) = fabric_anisotropy(a.mean, b.mean, d.mean);
+                if aniso.is_finite() && angle.is_finite() {
+                    out.push(derive(a, Component::FabricAnisotropy, aniso, n));
+                    out.push(derive(a, Component::FabricAngle, angle, n));
+                }
+            }
+            _ => {}
+        }
+    }
+    out
+}
+
+/// Adds one job's bottom-row σ_yy (per state) and u_yy (per increment and method) profiles.
+fn bottom_profiles(out: &mut summary::ReplicaProfiles, job: &JobRecord, tables: &JobTables) {
+    let mut mine: BTreeMap<summary::ProfileKey, super::dip::Profile> = BTreeMap::new();
+    for row in tables.boxes.iter().filter(|r| r.iy == 0) {
+        let key = (job.group.clone(), FieldMethod::Stress, row.state.clone(), None);
+        let profile = mine.entry(key).or_default();
+        if row.values[1].is_finite() {
+            profile.insert(row.ix, row.values[1]);
+        }
+    }
+    for row in tables.strains.iter().filter(|r| r.iy == 0) {
+        let key =
+            (job.group.clone(), row.method, row.from_state.clone(), Some(row.to_state.clone()));
+        let profile = mine.entry(key).or_default();
+        if row.values[1].is_finite() {
+            profile.insert(row.ix, row.values[1]);
+        }
+    }
+    for (key, profile) in mine {
+        out.entry(key).or_default().push((job.seed, profile));
+    }
 }
 
 /// Records value `v` under `key` if finite; checks that the box bounds agree with earlier
@@ -381,7 +539,7 @@ fn read_job_tables(job_dir: &Path) -> Result<JobTables> {
         let method = FieldMethod::parse(&method[r])
             .filter(|m| *m != FieldMethod::Stress)
             .ok_or_else(|| malformed(&path, format!("unknown strain method {:?}", method[r])))?;
-        let ok = flag[r] == "ok";
+        let ok = flag[r] == "ok" || flag[r] == "one_sided";
         strains.push(StrainRow {
             from_state: from[r].clone(),
             to_state: to[r].clone(),

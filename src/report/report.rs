@@ -8,9 +8,10 @@
 //!
 //! | item | paper | agrees when |
 //! |---|---|---|
-//! | angle of repose | about 28° (point source), 27° (line source) | \|mean − paper\| ≤ [`ANGLE_TOLERANCE_DEG`] |
-//! | dip of −u_yy (Cundall) | point source: dip | significant dip: R + 2δR < 1 |
-//! | | line source: no dip | no significant dip |
+//! | angle of repose (flank fit; the triangle is shown beside it) | about 28° (point source), 27° (line source) | \|mean − paper\| ≤ [`ANGLE_TOLERANCE_DEG`] |
+//! | dip of −u_yy (Cundall) | point source: dip | dip test: 95 % interval of R below 1 |
+//! | | line source: no dip | dip test: interval of R reaches 1 |
+//! | point minus line (Cundall) | dip for point sources and none for line sources | 95 % interval of R_point − R_line below 0 |
 //! | Cambou vs Cundall | within a few % | rel. RMS ≤ [`CAMBOU_MAX_REL_RMS`] |
 //! | Liao vs Cundall | deviates by 30–40 % | rel. RMS in [`LIAO_REL_RMS_RANGE`] |
 //! | piles built at different g | all stress components scale with g | max/min over groups of each peak stress / g ≤ 1 + [`SCALING_TOLERANCE`] |
@@ -22,8 +23,9 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use super::dip::DipTest;
 use super::figures::figure_plan;
-use super::summary::{Dip, GroupSummary, ReduceSummary, Stat, StateSummary};
+use super::summary::{GroupSummary, ReduceSummary, Stat, StateSummary};
 use super::{FieldMethod, Result};
 use crate::protocol::params::ProtocolKind;
 use crate::store::write_atomic;
@@ -97,24 +99,27 @@ fn percent(x: Option<f64>) -> String {
     x.map_or_else(|| "—".to_owned(), |v| format!("{:.1} %", 100.0 * v))
 }
 
-fn dip_text(d: &Dip) -> String {
-    match (d.ratio, d.ratio_sem) {
-        (None, _) => "—".to_owned(),
-        (Some(r), Some(s)) => format!("R = {r:.3} ± {s:.3}"),
-        (Some(r), None) => format!("R = {r:.3} (no error estimate)"),
+/// "R = 0.95 [0.90, 1.01], N piles" of a dip test.
+fn test_text(t: &DipTest) -> String {
+    match (t.ratio, t.ratio_lo, t.ratio_hi) {
+        (None, _, _) => "—".to_owned(),
+        (Some(r), Some(lo), Some(hi)) => {
+            format!("R = {r:.3} [{lo:.3}, {hi:.3}], {} piles", t.replicas_with_centre)
+        }
+        (Some(r), _, _) => format!("R = {r:.3} (no interval: {} piles)", t.replicas_with_centre),
     }
 }
 
-/// Why a dip measure has no verdict.
-fn why_no_dip(d: &Dip) -> String {
-    if d.sign == 0 {
-        "no eligible bottom-row box".into()
-    } else if d.centre.is_none() {
-        "no eligible centre box".into()
-    } else if d.ratio.is_none() {
-        "profile not positive at its maximum".into()
-    } else {
-        "fewer than two piles in the centre or the maximum box".into()
+/// Why a dip test has no verdict.
+fn why_no_test(t: Option<&DipTest>) -> String {
+    match t {
+        None => "no eligible bottom-row box".into(),
+        Some(t) if t.flank_x.is_empty() => "no eligible pair of flank boxes".into(),
+        Some(t) if t.ratio.is_none() => "no centre box, or profile not positive".into(),
+        Some(_) => format!(
+            "fewer than {} piles in the centre box",
+            crate::report::dip::MIN_VERDICT_REPLICAS
+        ),
     }
 }
 
@@ -165,7 +170,11 @@ fn comparisons(summary: &ReduceSummary) -> Vec<Comparison> {
                 item: format!("angle of repose ({proto}), state {}", s.state),
                 group: g.group.clone(),
                 paper: format!("about {paper}°"),
-                ours: stat(&s.angle_mean_deg, 1, "°"),
+                ours: format!(
+                    "{} (flank fit; triangle {})",
+                    stat(&s.angle_mean_deg, 1, "°"),
+                    stat(&s.triangle_mean_deg, 1, "°")
+                ),
                 verdict,
             });
         }
@@ -176,25 +185,28 @@ fn comparisons(summary: &ReduceSummary) -> Vec<Comparison> {
                 ProtocolKind::PointSource => ("dip below the apex", true),
                 ProtocolKind::LineSource => ("no dip", false),
             };
-            let verdict = match cundall.map(|d| d.dip.dip) {
-                None => Verdict::Undetermined("no Cundall strain".into()),
-                Some(None) => {
-                    Verdict::Undetermined(cundall.map_or(String::new(), |d| why_no_dip(&d.dip)))
-                }
-                Some(Some(dip)) if dip == want_dip => Verdict::Agrees(
-                    if dip { "significant dip" } else { "no significant dip" }.into(),
+            let test = cundall.and_then(|d| d.test.as_ref());
+            let verdict = match (cundall, test.and_then(|t| t.dip)) {
+                (None, _) => Verdict::Undetermined("no Cundall strain".into()),
+                (Some(_), None) => Verdict::Undetermined(why_no_test(test)),
+                (Some(_), Some(dip)) if dip == want_dip => Verdict::Agrees(
+                    if dip { "dip: interval below 1" } else { "no dip: interval reaches 1" }.into(),
                 ),
-                Some(Some(dip)) => Verdict::Disagrees(
-                    if dip { "a significant dip" } else { "no significant dip" }.into(),
+                (Some(_), Some(dip)) => Verdict::Disagrees(
+                    if dip { "a dip: interval below 1" } else { "no dip: interval reaches 1" }
+                        .into(),
                 ),
             };
             out.push(Comparison {
                 item: format!("dip of the bottom-row u_yy below the apex (Cundall), {pair}"),
                 group: g.group.clone(),
                 paper: format!("{paper} ({proto})"),
-                ours: cundall.map_or("—".into(), |d| {
-                    format!("{} (profile {})", dip_text(&d.dip), strain_profile_name(d.dip.sign))
-                }),
+                ours: match (cundall, test) {
+                    (Some(d), Some(t)) => {
+                        format!("{} (folded {})", test_text(t), strain_profile_name(d.dip.sign))
+                    }
+                    _ => "—".into(),
+                },
                 verdict,
             });
             let cambou = rel_rms(g, k, FieldMethod::Cambou);
@@ -231,8 +243,46 @@ fn comparisons(summary: &ReduceSummary) -> Vec<Comparison> {
         }
         out.extend(gravity_change(g));
     }
+    out.extend(point_minus_line(summary));
     out.extend(built_at_different_gravity(summary));
     out
+}
+
+/// The point-minus-line contrast of the Cundall dip ratio, per pair of groups and increment.
+fn point_minus_line(summary: &ReduceSummary) -> Vec<Comparison> {
+    summary
+        .contrasts
+        .iter()
+        .filter(|c| c.method == FieldMethod::Cundall)
+        .map(|c| {
+            let k = &c.contrast;
+            let ours = match (k.difference, k.lo, k.hi) {
+                (Some(d), Some(lo), Some(hi)) => format!("D = {d:+.3} [{lo:+.3}, {hi:+.3}]"),
+                (Some(d), _, _) => format!("D = {d:+.3} (no interval)"),
+                _ => "—".into(),
+            }
+            .replace('-', "−");
+            let verdict = match k.point_deeper {
+                None => Verdict::Undetermined(format!(
+                    "fewer than {} piles in a group",
+                    crate::report::dip::MIN_VERDICT_REPLICAS
+                )),
+                Some(true) => Verdict::Agrees("interval below 0".into()),
+                Some(false) => Verdict::Disagrees("interval reaches 0".into()),
+            };
+            Comparison {
+                item: format!(
+                    "dip ratio R point minus line (Cundall u_yy), {} → {}",
+                    c.from_state,
+                    c.to_state.as_deref().unwrap_or("")
+                ),
+                group: format!("{} − {}", c.point_group, c.line_group),
+                paper: "dip for point sources, none for line sources".into(),
+                ours,
+                verdict,
+            }
+        })
+        .collect()
 }
 
 /// Peak stress / g of a state: (−σ_xx, −σ_yy, |σ_xy|) / g.
@@ -357,6 +407,37 @@ pub fn write_report(output_dir: &Path, summary: &ReduceSummary) -> Result<PathBu
         j.used, j.listed, j.missing, j.failed, j.unfinished, j.unreadable
     );
 
+    if let Some(a) = &summary.analysis {
+        let _ = writeln!(
+            md,
+            "Analysis: RVE boxes of side {}·d, stride {}·L; floor contacts **{}** in Cambou and \
+             Liao (`include_floor_contacts = {}`{}); derivative strain divided by {} \
+             (`derivative_spacing = \"{}\"`, {} differences), shown beside the box-means \
+             variant.\n",
+            a.box_side_diameters,
+            a.stride_fraction,
+            if a.include_floor_contacts { "included" } else { "left out" },
+            a.include_floor_contacts,
+            if a.include_floor_contacts {
+                ": a floor contact counts in the bottom-row box above its point, with the floor \
+                 at rest"
+            } else {
+                ""
+            },
+            match a.derivative_spacing {
+                crate::analysis::DerivativeSpacing::BoxCentres => "the box spacing h (SPEC §8)",
+                crate::analysis::DerivativeSpacing::BoxMeans => "the box-mean position differences",
+            },
+            match a.derivative_spacing {
+                crate::analysis::DerivativeSpacing::BoxCentres => "box_centres",
+                crate::analysis::DerivativeSpacing::BoxMeans => "box_means",
+            },
+            match a.derivative_scheme {
+                crate::analysis::DerivativeScheme::Forward => "forward",
+                crate::analysis::DerivativeScheme::Central => "central",
+            },
+        );
+    }
     let _ = writeln!(md, "## Comparison with the paper\n");
     let _ = writeln!(md, "| item | group | paper | this run | verdict |");
     let _ = writeln!(md, "|---|---|---|---|---|");
@@ -377,6 +458,7 @@ pub fn write_report(output_dir: &Path, summary: &ReduceSummary) -> Result<PathBu
     for g in &summary.groups {
         group_section(&mut md, output_dir, g, &plan);
     }
+    rve_section(&mut md, output_dir, summary, &plan);
     notes(&mut md);
 
     let path = output_dir.join(REPORT_FILE);
@@ -415,21 +497,22 @@ fn group_section(
     if !g.states.is_empty() {
         let _ = writeln!(
             md,
-            "| state | g (m/s²) | particles | angle left | angle right | angle mean | \
-             −σ_yy dip (bottom row) | peak −σ_xx (N/m) | peak −σ_yy (N/m) | peak \\|σ_xy\\| (N/m) |"
+            "| state | g (m/s²) | particles | angle left | angle right | angle mean | triangle | \
+             −σ_yy dip test (bottom row) | peak −σ_xx (N/m) | peak −σ_yy (N/m) | peak \\|σ_xy\\| (N/m) |"
         );
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
         for s in &g.states {
             let _ = writeln!(
                 md,
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 s.state,
                 stat(&s.gravity, 2, ""),
                 stat(&s.particles, 0, ""),
                 stat(&s.angle_left_deg, 1, "°"),
                 stat(&s.angle_right_deg, 1, "°"),
                 stat(&s.angle_mean_deg, 1, "°"),
-                dip_text(&s.dip_syy),
+                stat(&s.triangle_mean_deg, 1, "°"),
+                s.dip_test_syy.as_ref().map_or_else(|| "—".to_owned(), test_text),
                 num(s.peaks.neg_sxx, 1),
                 num(s.peaks.neg_syy, 1),
                 num(s.peaks.abs_sxy, 1),
@@ -441,7 +524,7 @@ fn group_section(
         let _ = writeln!(md, "Strain {} → {}, bottom row:\n", s.from_state, s.to_state);
         let _ = writeln!(
             md,
-            "| method | profile | at x = 0 | maximum (at x) | dip ratio R | significant dip | \
+            "| method | profile | at x = 0 | maximum (at x) | dip test R [95 %] | dip | \
              rel. RMS vs Cundall | max rel. vs Cundall | boxes compared |"
         );
         let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
@@ -456,8 +539,8 @@ fn group_section(
                 sci(d.dip.centre),
                 sci(d.dip.max),
                 num(d.dip.x_max, 3),
-                dip_text(&d.dip),
-                d.dip.dip.map_or("—", |b| if b { "yes" } else { "no" }),
+                d.test.as_ref().map_or_else(|| "—".to_owned(), test_text),
+                d.test.as_ref().and_then(|t| t.dip).map_or("—", |b| if b { "yes" } else { "no" }),
                 a.map_or("reference".to_owned(), |a| percent(a.rel_rms)),
                 a.map_or("—".to_owned(), |a| percent(a.max_rel)),
                 a.map_or("—".to_owned(), |a| a.boxes.to_string()),
@@ -477,13 +560,114 @@ fn group_section(
     }
 }
 
+/// The RVE-size convergence section: per group, one row per box side.
+fn rve_section(
+    md: &mut String,
+    output_dir: &Path,
+    summary: &ReduceSummary,
+    plan: &[super::figures::Figure],
+) {
+    if summary.rve.iter().all(|g| g.sides.is_empty()) {
+        return;
+    }
+    let _ = writeln!(md, "## RVE-size convergence\n");
+    let _ = writeln!(
+        md,
+        "The stored states re-analysed with boxes of side 8, 12 and 16 mean diameters (no \
+         re-simulation; otherwise the study's analysis settings). Bottom row only: −σ_yy of the \
+         first state and u_yy of the first increment (oriented as above, sign `s`), the dip \
+         tests on them, and each method's relative RMS difference to Cundall. A conclusion that \
+         changes along a row depends on the box size.\n"
+    );
+    for g in &summary.rve {
+        if g.sides.is_empty() {
+            continue;
+        }
+        let first = &g.sides[0];
+        let _ = writeln!(
+            md,
+            "Group `{}`, state {}{}:\n",
+            g.group,
+            first.from_state,
+            first
+                .to_state
+                .as_ref()
+                .map_or(String::new(), |t| format!(", increment {} → {t}", first.from_state))
+        );
+        let methods: Vec<FieldMethod> = FieldMethod::STRAINS
+            .into_iter()
+            .filter(|m| *m != FieldMethod::Cundall)
+            .filter(|m| g.sides.iter().any(|s| s.vs_cundall.iter().any(|a| a.method == *m)))
+            .collect();
+        let mut head =
+            "| box side | piles | eligible boxes | −σ_yy at x = 0 (N/m) | σ_yy dip test | \
+                        Cundall s·u_yy at x = 0 | Cundall dip test |"
+                .to_owned();
+        for m in &methods {
+            let _ = write!(head, " {} vs Cundall |", m.label());
+        }
+        let _ = writeln!(md, "{head}");
+        let _ = writeln!(md, "|{}", "---|".repeat(7 + methods.len()));
+        for s in &g.sides {
+            let centre = s.syy.iter().find(|p| p.ix == 0 && p.eligible);
+            let cundall = s.uyy.iter().find(|p| p.method == FieldMethod::Cundall);
+            let c_centre = cundall.and_then(|c| c.points.iter().find(|p| p.ix == 0 && p.eligible));
+            let sign = cundall
+                .map(|c| c.points.iter().filter(|p| p.eligible).map(|p| p.mean).sum::<f64>())
+                .map_or(1.0, |v| if v >= 0.0 { 1.0 } else { -1.0 });
+            let pm = |p: Option<&super::rve::ProfilePoint>, f: f64, sci: bool| {
+                p.map_or_else(
+                    || "—".to_owned(),
+                    |p| {
+                        let (v, e) = (f * p.mean, p.sem);
+                        match (sci, e) {
+                            (false, Some(e)) => format!("{v:.1} ± {e:.1}"),
+                            (false, None) => format!("{v:.1}"),
+                            (true, Some(e)) => format!("{v:.3e} ± {e:.1e}"),
+                            (true, None) => format!("{v:.3e}"),
+                        }
+                    },
+                )
+            };
+            let mut line = format!(
+                "| {}·d | {} | {} | {} | {} | {} | {} |",
+                s.side_diameters,
+                s.jobs,
+                s.syy.iter().filter(|p| p.eligible).count(),
+                pm(centre, -1.0, false),
+                s.syy_test.as_ref().map_or_else(|| "—".to_owned(), test_text),
+                pm(c_centre, sign, true),
+                cundall.and_then(|c| c.test.as_ref()).map_or_else(|| "—".to_owned(), test_text),
+            );
+            for m in &methods {
+                let a = s.vs_cundall.iter().find(|a| a.method == *m);
+                let _ = write!(line, " {} |", percent(a.and_then(|a| a.rel_rms)));
+            }
+            let _ = writeln!(md, "{line}");
+        }
+        let _ = writeln!(md);
+        for f in plan.iter().filter(|f| {
+            matches!(&f.kind, super::figures::FigureKind::RveProfiles { group } if *group == g.group)
+        }) {
+            if output_dir.join(&f.file).is_file() {
+                let name = f.file.rsplit('/').next().unwrap_or(&f.file);
+                let _ = writeln!(md, "![{name}]({})\n", f.file);
+                let _ = writeln!(md, "*{}* (`{}`)\n", f.caption, f.file);
+            }
+        }
+    }
+}
+
 fn figure_group(f: &super::figures::Figure) -> &str {
     use super::figures::FigureKind as K;
     match &f.kind {
         K::StrainProfile { group, .. }
         | K::StressMaps { group, .. }
         | K::Pile { group, .. }
-        | K::MuEff { group } => group,
+        | K::MuEff { group }
+        | K::FieldMaps { group, .. } => group,
+        // Shown in the RVE-size section, not the group's.
+        K::RveProfiles { .. } => "",
     }
 }
 
@@ -504,15 +688,21 @@ fn notes(md: &mut String) {
          out the noisy boxes at the toe and the free surface. Maxima, dips, method comparisons \
          and the figures use \
          eligible boxes only.",
-        "Dip ratio R = c/M on the oriented bottom-row profile of u_yy or σ_yy: c at the centre box \
-         (x = 0), M the largest eligible value. δR = √(s_c² + R² s_M²)/|M| from the standard \
-         errors of the two boxes (independent); R = 1 exactly when the maximum is the centre. A \
-         dip is significant when R + 2δR < 1.",
+        "Dip test on the oriented bottom-row profile of u_yy or σ_yy: each pile's profile is \
+         folded about x = 0 (flank k = mean of the boxes at ±k, over the eligible pairs), and \
+         R = mean centre / largest mean folded flank. The 95 % interval is a basic (reflected) \
+         bootstrap over the piles, 2000 resamples, the largest flank re-picked in each; a dip \
+         when the interval lies below 1. Point minus line: D = R_point − R_line, both groups \
+         resampled in each round; the paper's contrast holds when D's interval lies below 0. \
+         The \"maximum (at x)\" columns are the ensemble profile's unfolded maximum.",
         "Relative RMS difference to Cundall: √(Σ(u_yy^m − u_yy^Cundall)² / Σ(u_yy^Cundall)²) over \
          the eligible bottom-row boxes both methods have; max rel. = max|difference| / \
          max|u_yy^Cundall|.",
-        "Angle of repose: per pile the mean of the left and right base angles fitted to the \
-         surface, then mean ± sd over piles.",
+        "Angle of repose: per pile the mean of the left and right flank angles fitted to the \
+         surface (between 10 % and 80 % of the height), then mean ± sd over piles; the verdict \
+         compares this flank fit with the paper. Triangle: per pile the mean of the apex height \
+         over the distance from the apex to each flank's foot (where the surface comes down to \
+         one particle layer), the other reading of the paper's \"base angles\".",
     ] {
         let _ = writeln!(md, "- {line}");
     }
@@ -531,7 +721,7 @@ fn notes(md: &mut String) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::report::summary::{JobCounts, StressPeaks};
+    use crate::report::summary::{Dip, JobCounts, StressPeaks};
 
     fn state(name: &str, g: f64, sxx: f64, syy: f64, sxy: f64) -> StateSummary {
         StateSummary {
@@ -541,7 +731,9 @@ mod tests {
             angle_left_deg: Stat::default(),
             angle_right_deg: Stat::default(),
             angle_mean_deg: Stat::default(),
+            triangle_mean_deg: Stat::default(),
             dip_syy: Dip::default(),
+            dip_test_syy: None,
             peaks: StressPeaks { neg_sxx: Some(sxx), neg_syy: Some(syy), abs_sxy: Some(sxy) },
         }
     }
@@ -577,6 +769,9 @@ mod tests {
         let summary = ReduceSummary {
             format: 1,
             jobs: JobCounts::default(),
+            analysis: None,
+            contrasts: vec![],
+            rve: vec![],
             groups: vec![
                 built("g5", 5.0),
                 built("g20", 20.0),

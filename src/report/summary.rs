@@ -35,6 +35,12 @@
 //! significant (`dip = true`) only when R + 2δR < 1, and `dip` is null when δR is unknown
 //! (fewer than two replicas in the centre or the maximum box, or no centre box).
 //!
+//! This first measure, R = c/M with M the largest of several noisy boxes, is kept for
+//! compatibility; it fires too often on profiles without a dip and ignores which side the
+//! maximum is on. The **dip test** ([`super::dip`]: folded profiles, replica bootstrap,
+//! point-minus-line contrast) is the one the report's verdicts use; it is stored beside it
+//! (`dip_test_syy`, `dip_uyy[].test`, `contrasts`).
+//!
 //! # Method agreement
 //!
 //! For each strain increment and method m, over the eligible bottom-row boxes where both m and
@@ -50,10 +56,15 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
+use super::dip::{self, DipTest, Folded, Profile};
 use super::reduce::{mean_sem, FieldRow, REDUCED_DIR, REDUCED_FORMAT};
 use super::{Component, FieldMethod, JobRecord, ReportError, Result};
+use crate::analysis::AnalysisParams;
 use crate::protocol::params::ProtocolKind;
 use crate::store::write_atomic;
+
+/// Folded profiles, the job seeds they came from and the (column, value) points behind them.
+type FoldedProfiles = (Folded, Vec<u64>, Vec<(i32, f64)>);
 
 /// File name of the summary in `<output>/reduced/`.
 pub const SUMMARY_FILE: &str = "summary.json";
@@ -108,6 +119,34 @@ pub struct ReduceSummary {
     pub jobs: JobCounts,
     /// Groups by name.
     pub groups: Vec<GroupSummary>,
+    /// The analysis settings of the jobs (of the first job that records them).
+    #[serde(default)]
+    pub analysis: Option<AnalysisParams>,
+    /// Point-minus-line contrasts of the dip ratio, per pair of point- and line-source groups.
+    #[serde(default)]
+    pub contrasts: Vec<DipContrast>,
+    /// RVE-size convergence per group ([`super::rve`]).
+    #[serde(default)]
+    pub rve: Vec<super::rve::RveGroup>,
+}
+
+/// Per-replica bottom-row profiles: (group, method, from_state, to_state) → per used job in
+/// job order, (job seed, profile). Stress profiles are σ_yy (method `stress`, no to_state),
+/// strain profiles u_yy.
+pub type ProfileKey = (String, FieldMethod, String, Option<String>);
+pub type ReplicaProfiles = BTreeMap<ProfileKey, Vec<(u64, Profile)>>;
+
+/// D = R_point − R_line for one quantity (module documentation of [`super::dip`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DipContrast {
+    pub point_group: String,
+    pub line_group: String,
+    /// `stress` (σ_yy of `from_state`) or a strain method (u_yy of the increment).
+    pub method: FieldMethod,
+    pub from_state: String,
+    pub to_state: Option<String>,
+    pub contrast: dip::Contrast,
 }
 
 /// How many jobs were listed and what became of them. `missing` = `listed` − `used`
@@ -197,17 +236,26 @@ pub struct StateSummary {
     pub angle_left_deg: Stat,
     pub angle_right_deg: Stat,
     pub angle_mean_deg: Stat,
+    /// Triangle base angle in degrees (mean of left and right per pile).
+    #[serde(default)]
+    pub triangle_mean_deg: Stat,
     /// Dip of the bottom-row σ_yy profile (oriented: −σ_yy).
     pub dip_syy: Dip,
+    /// The dip test of the same profile.
+    #[serde(default)]
+    pub dip_test_syy: Option<DipTest>,
     pub peaks: StressPeaks,
 }
 
 /// Dip of the bottom-row u_yy profile of one method (oriented, see the module documentation).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MethodDip {
     pub method: FieldMethod,
     pub dip: Dip,
+    /// The dip test of the same profile.
+    #[serde(default)]
+    pub test: Option<DipTest>,
 }
 
 /// Bottom-row u_yy of one method against Cundall's (module documentation).
@@ -273,6 +321,8 @@ pub(crate) fn summarise(
     used: &[&JobRecord],
     unreadable: &[JobProblem],
     rows: &[FieldRow],
+    replicas: &ReplicaProfiles,
+    rve: Vec<super::rve::RveGroup>,
 ) -> Result<ReduceSummary> {
     let mut names: Vec<&str> = jobs.iter().map(|j| j.group.as_str()).collect();
     names.dedup();
@@ -325,6 +375,7 @@ pub(crate) fn summarise(
         let min_replicas = (used.len() as u32).div_ceil(2).max(1);
         let rows: Vec<&FieldRow> = rows.iter().filter(|r| r.group == name).collect();
         let eligible = Eligibility::new(min_replicas, MIN_SOLID_FRACTION, &rows);
+        let tests = Tests { group: name, replicas, eligible: &eligible };
         groups.push(GroupSummary {
             group: name.to_owned(),
             protocol,
@@ -335,11 +386,110 @@ pub(crate) fn summarise(
             unreadable_jobs: unreadable,
             min_replicas,
             min_solid_fraction: eligible.min_solid_fraction,
-            states: state_summaries(&used, &rows, &eligible),
-            strains: strain_summaries(&rows, &eligible),
+            states: state_summaries(&used, &rows, &eligible, &tests),
+            strains: strain_summaries(&rows, &eligible, &tests),
         });
     }
-    Ok(ReduceSummary { format: REDUCED_FORMAT, jobs: total, groups })
+    let contrasts = contrasts(&groups, rows, replicas);
+    let analysis = jobs.iter().find_map(|j| j.analysis.clone());
+    Ok(ReduceSummary { format: REDUCED_FORMAT, jobs: total, groups, analysis, contrasts, rve })
+}
+
+/// What the dip tests of one group read.
+struct Tests<'a> {
+    group: &'a str,
+    replicas: &'a ReplicaProfiles,
+    eligible: &'a Eligibility,
+}
+
+impl Tests<'_> {
+    /// The folded replica profiles of a bottom-row quantity whose ensemble rows are `rows`,
+    /// with the job seeds and the box x of each column.
+    fn folded(&self, key: &ProfileKey, rows: &[&FieldRow]) -> Option<FoldedProfiles> {
+        let reps = self.replicas.get(key)?;
+        let ok: Vec<&FieldRow> = rows.iter().filter(|r| self.eligible.ok(r)).copied().collect();
+        if ok.is_empty() {
+            return None;
+        }
+        let sign = if ok.iter().map(|r| r.mean).sum::<f64>() >= 0.0 { 1.0 } else { -1.0 };
+        let columns: Vec<i32> = ok.iter().map(|r| r.ix).collect();
+        let profiles: Vec<Profile> = reps.iter().map(|(_, p)| p.clone()).collect();
+        let seeds = reps.iter().map(|(s, _)| *s).collect();
+        let xs = ok.iter().map(|r| (r.ix, r.x)).collect();
+        Some((Folded::new(&profiles, &columns, sign), seeds, xs))
+    }
+
+    /// The dip test of a bottom-row quantity.
+    fn test(&self, key: &ProfileKey, rows: &[&FieldRow]) -> Option<DipTest> {
+        let (folded, seeds, xs) = self.folded(key, rows)?;
+        let x_of = |k: i32| xs.iter().find(|(c, _)| *c == k).map_or(f64::NAN, |(_, x)| x.abs());
+        let seed = dip::bootstrap_seed(&label(key), &seeds);
+        Some(dip::dip_test(&folded, x_of, seed, dip::RESAMPLES))
+    }
+}
+
+/// Text naming a profile key (the bootstrap seed's label).
+fn label(key: &ProfileKey) -> String {
+    format!("{}/{}/{}/{}", key.0, key.1.as_str(), key.2, key.3.as_deref().unwrap_or(""))
+}
+
+/// Point-minus-line contrasts for every pair of point- and line-source groups and every
+/// bottom-row quantity both have.
+fn contrasts(
+    groups: &[GroupSummary],
+    rows: &[FieldRow],
+    replicas: &ReplicaProfiles,
+) -> Vec<DipContrast> {
+    let of = |p: ProtocolKind| groups.iter().filter(move |g| g.protocol == p);
+    let mut out = Vec::new();
+    for point in of(ProtocolKind::PointSource) {
+        for line in of(ProtocolKind::LineSource) {
+            let quantities: Vec<&ProfileKey> =
+                replicas.keys().filter(|k| k.0 == point.group).collect();
+            for key in quantities {
+                let other = (line.group.clone(), key.1, key.2.clone(), key.3.clone());
+                if !replicas.contains_key(&other) {
+                    continue;
+                }
+                let fold = |g: &GroupSummary, k: &ProfileKey| {
+                    let group_rows: Vec<&FieldRow> =
+                        rows.iter().filter(|r| r.group == g.group).collect();
+                    let eligible =
+                        Eligibility::new(g.min_replicas, g.min_solid_fraction, &group_rows);
+                    let component =
+                        if k.1 == FieldMethod::Stress { Component::Syy } else { Component::Uyy };
+                    let bottom: Vec<&FieldRow> = group_rows
+                        .iter()
+                        .filter(|r| {
+                            r.method == k.1
+                                && r.from_state == k.2
+                                && r.to_state == k.3
+                                && r.component == component
+                                && r.iy == 0
+                        })
+                        .copied()
+                        .collect();
+                    Tests { group: &g.group, replicas, eligible: &eligible }.folded(k, &bottom)
+                };
+                let (Some((fp, sp, _)), Some((fl, sl, _))) = (fold(point, key), fold(line, &other))
+                else {
+                    continue;
+                };
+                let seeds: Vec<u64> = sp.into_iter().chain(sl).collect();
+                let seed =
+                    dip::bootstrap_seed(&format!("{} - {}", label(key), label(&other)), &seeds);
+                out.push(DipContrast {
+                    point_group: point.group.clone(),
+                    line_group: line.group.clone(),
+                    method: key.1,
+                    from_state: key.2.clone(),
+                    to_state: key.3.clone(),
+                    contrast: dip::contrast(&fp, &fl, seed, dip::RESAMPLES),
+                });
+            }
+        }
+    }
+    out
 }
 
 /// "pre" first, then by name.
@@ -351,6 +501,7 @@ fn state_summaries(
     used: &[&JobRecord],
     rows: &[&FieldRow],
     min: &Eligibility,
+    tests: &Tests<'_>,
 ) -> Vec<StateSummary> {
     let mut names: Vec<&str> = rows
         .iter()
@@ -394,7 +545,12 @@ fn state_summaries(
                 angle_left_deg: stat(&|s| s.left_deg),
                 angle_right_deg: stat(&|s| s.right_deg),
                 angle_mean_deg: stat(&|s| s.mean_deg),
+                triangle_mean_deg: stat(&|s| s.triangle_mean_deg),
                 dip_syy: dip(&bottom_syy, min),
+                dip_test_syy: tests.test(
+                    &(tests.group.to_owned(), FieldMethod::Stress, state.to_owned(), None),
+                    &bottom_syy,
+                ),
                 peaks: StressPeaks {
                     neg_sxx: peak(&sxx, |v| -v),
                     neg_syy: peak(&syy, |v| -v),
@@ -405,7 +561,11 @@ fn state_summaries(
         .collect()
 }
 
-fn strain_summaries(rows: &[&FieldRow], min: &Eligibility) -> Vec<StrainSummary> {
+fn strain_summaries(
+    rows: &[&FieldRow],
+    min: &Eligibility,
+    tests: &Tests<'_>,
+) -> Vec<StrainSummary> {
     let mut pairs: Vec<(&str, &str)> = rows
         .iter()
         .filter_map(|r| r.to_state.as_deref().map(|to| (r.from_state.as_str(), to)))
@@ -435,7 +595,14 @@ fn strain_summaries(rows: &[&FieldRow], min: &Eligibility) -> Vec<StrainSummary>
                 to_state: to.to_owned(),
                 dip_uyy: present
                     .iter()
-                    .map(|&m| MethodDip { method: m, dip: dip(&bottom_uyy(m), min) })
+                    .map(|&m| {
+                        let key = (tests.group.to_owned(), m, from.to_owned(), Some(to.to_owned()));
+                        MethodDip {
+                            method: m,
+                            dip: dip(&bottom_uyy(m), min),
+                            test: tests.test(&key, &bottom_uyy(m)),
+                        }
+                    })
                     .collect(),
                 vs_cundall: present
                     .iter()
@@ -489,7 +656,7 @@ pub(crate) fn dip(rows: &[&FieldRow], min: &Eligibility) -> Dip {
 }
 
 /// Method `m`'s bottom-row u_yy against Cundall's.
-fn agreement(
+pub(crate) fn agreement(
     m: FieldMethod,
     rows: &[&FieldRow],
     cundall: &[&FieldRow],

@@ -14,7 +14,7 @@ use super::plan::{Plan, PlannedJob};
 use super::provenance::{host_name, now_rfc3339, CodeVersion};
 use crate::analysis::AnalysisParams;
 use crate::engine::StageTimes;
-use crate::protocol::{AngleOfRepose, JobSpec, Progress, RecordedState};
+use crate::protocol::{AngleOfRepose, Balance, JobSpec, Progress, RecordedState};
 use crate::store::write_atomic;
 
 /// File name of a job's record.
@@ -98,12 +98,26 @@ impl StageSeconds {
     }
 }
 
-/// Angle of repose in degrees; `null` for a flank too short to fit.
+/// Angle of repose in degrees, read two ways (SPEC §5); `null` where undefined (a flank too
+/// short to fit, no pile). Records written before the triangle measure have `null` there.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AngleRecord {
+    /// Flank fit: slopes of straight lines fitted to the flanks.
     pub left_deg: Option<f64>,
     pub right_deg: Option<f64>,
     pub mean_deg: Option<f64>,
+    /// Triangle: apex height over the distance from the apex to each flank's foot.
+    #[serde(default)]
+    pub triangle_left_deg: Option<f64>,
+    #[serde(default)]
+    pub triangle_right_deg: Option<f64>,
+    #[serde(default)]
+    pub triangle_mean_deg: Option<f64>,
+    /// Apex height above the floor top and base width (foot to foot) of the triangle, m.
+    #[serde(default)]
+    pub apex_height: Option<f64>,
+    #[serde(default)]
+    pub base_width: Option<f64>,
 }
 
 impl From<&AngleOfRepose> for AngleRecord {
@@ -113,6 +127,11 @@ impl From<&AngleOfRepose> for AngleRecord {
             left_deg: finite(a.left_deg),
             right_deg: finite(a.right_deg),
             mean_deg: finite(a.mean_deg),
+            triangle_left_deg: finite(a.triangle_left_deg),
+            triangle_right_deg: finite(a.triangle_right_deg),
+            triangle_mean_deg: finite(a.triangle_mean_deg),
+            apex_height: finite(a.apex_height),
+            base_width: finite(a.base_width),
         }
     }
 }
@@ -135,6 +154,35 @@ pub struct StateRecord {
     /// Contacts.
     pub contacts: usize,
     pub angle_of_repose: AngleRecord,
+    /// Static balance (`null` in records written before it was measured).
+    #[serde(default)]
+    pub balance: Option<BalanceRecord>,
+}
+
+/// Unbalanced forces of a state's movable particles: r = |contact forces + weight| / weight
+/// per particle (0: in balance; 1: in free fall); `null` where undefined.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BalanceRecord {
+    /// 95th percentile (nearest rank) of r.
+    pub p95: Option<f64>,
+    pub median: Option<f64>,
+    pub max: Option<f64>,
+    /// Particles with r > 0.1 and r > 0.5.
+    pub above_10_percent: usize,
+    pub above_50_percent: usize,
+}
+
+impl From<&Balance> for BalanceRecord {
+    fn from(b: &Balance) -> Self {
+        let finite = |x: f64| x.is_finite().then_some(x);
+        BalanceRecord {
+            p95: finite(b.p95),
+            median: finite(b.median),
+            max: finite(b.max),
+            above_10_percent: b.above_10_percent,
+            above_50_percent: b.above_50_percent,
+        }
+    }
 }
 
 impl StateRecord {
@@ -149,6 +197,7 @@ impl StateRecord {
             particles: p.fixed.iter().filter(|f| !**f).count(),
             contacts: state.snapshot.contacts.len(),
             angle_of_repose: AngleRecord::from(&state.angle),
+            balance: Some(BalanceRecord::from(&state.balance)),
         }
     }
 }

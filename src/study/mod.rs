@@ -34,6 +34,7 @@
 //! - [`reduce`]: `study reduce`, the outcome check (and, later, the study-level results).
 
 pub mod analyze;
+pub mod cost;
 pub mod job;
 pub mod ledger;
 pub mod lock;

@@ -314,7 +314,7 @@ fn resolve_group(
         &path(Section::Relaxation),
         problems,
     );
-    let spec = JobSpec {
+    let mut spec = JobSpec {
         protocol: group.protocol,
         particles: group.particles.unwrap_or(d.particles),
         gravity: group.gravity.unwrap_or(d.gravity),
@@ -326,6 +326,7 @@ fn resolve_group(
         rest: rest?,
         relaxation: relaxation?,
     };
+    spec.resolve_protocol_defaults();
     check_spec(&spec, &Origin { index, group }, problems);
     (problems.0.len() == before).then_some(spec)
 }
@@ -544,6 +545,15 @@ fn check_spec(spec: &JobSpec, origin: &Origin<'_>, problems: &mut Problems) {
     );
     expect(problems, p(Rest, "hold_time"), positive(r.hold_time), "a hold time > 0 s", r.hold_time);
     expect(problems, p(Rest, "max_time"), positive(r.max_time), "a time limit > 0 s", r.max_time);
+    if let Some(tol) = r.balance_tolerance {
+        expect(
+            problems,
+            p(Rest, "balance_tolerance"),
+            positive(tol),
+            "a balance tolerance > 0 (a fraction of the weight, e.g. 0.1) or null",
+            tol,
+        );
+    }
 
     let x = &spec.relaxation;
     expect(

@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
+use super::cost::JobPlan;
 use super::job::{JobEvent, JobOutcome};
 use crate::protocol::{Phase, Progress};
 
@@ -28,6 +29,37 @@ struct Running {
     id: String,
     progress: Option<Progress>,
     bar: Option<ProgressBar>,
+    /// The job's planned cost, and when this process started it with how much done already.
+    plan: JobPlan,
+    since: Instant,
+    done_at_start: Option<f64>,
+}
+
+impl Running {
+    /// "how far: x % of the planned particle-steps, ETA …" from the planned cost and the wall
+    /// time this process has spent on the job.
+    fn how_far(&mut self, p: &Progress) -> String {
+        let f = self.plan.fraction_done(p);
+        let f0 = *self.done_at_start.get_or_insert(f);
+        let elapsed = self.since.elapsed().as_secs_f64();
+        let eta = if f > f0 && elapsed > 0.0 {
+            format!(", ETA {}", wall_text((1.0 - f) * elapsed / (f - f0)))
+        } else {
+            String::new()
+        };
+        format!("{:.0} % of planned particle-steps{eta}", 100.0 * f)
+    }
+}
+
+/// A duration in s as "42 s", "17 min", "3.2 h".
+fn wall_text(s: f64) -> String {
+    if s < 90.0 {
+        format!("{s:.0} s")
+    } else if s < 5400.0 {
+        format!("{:.0} min", s / 60.0)
+    } else {
+        format!("{:.1} h", s / 3600.0)
+    }
 }
 
 /// Progress display of one `study run`.
@@ -114,7 +146,7 @@ impl Ui {
     }
 
     /// A job was taken by a worker.
-    pub fn started(&mut self, index: usize, id: &str) {
+    pub fn started(&mut self, index: usize, id: &str, plan: JobPlan) {
         let bar = self.multi.as_ref().map(|multi| {
             let bar = multi.insert_before(
                 self.overall.as_ref().expect("bars have an overall bar"),
@@ -125,7 +157,17 @@ impl Ui {
             bar.set_message("starting");
             bar
         });
-        self.running.insert(index, Running { id: id.to_owned(), progress: None, bar });
+        self.running.insert(
+            index,
+            Running {
+                id: id.to_owned(),
+                progress: None,
+                bar,
+                plan,
+                since: Instant::now(),
+                done_at_start: None,
+            },
+        );
     }
 
     /// A running job reported something.
@@ -155,11 +197,14 @@ impl Ui {
                         bar.set_length(1);
                         bar.set_position(1);
                     }
-                    bar.set_message(fmt_progress(p));
+                }
+                let how_far = job.how_far(p);
+                if let Some(bar) = &job.bar {
+                    bar.set_message(format!("{}; {how_far}", fmt_progress(p)));
                 }
                 job.progress = Some(p.clone());
                 if phase_changed && self.multi.is_none() && p.phase != Phase::Done {
-                    self.line(&format!("{id} {}", fmt_progress(p)));
+                    self.line(&format!("{id} {}; {how_far}", fmt_progress(p)));
                 }
             }
             JobEvent::Recorded { name, time } => {
@@ -210,8 +255,11 @@ impl Ui {
             self.failed,
             self.running.len()
         );
-        for job in self.running.values() {
-            let what = job.progress.as_ref().map_or_else(|| "starting".to_owned(), fmt_progress);
+        for job in self.running.values_mut() {
+            let what = match job.progress.clone() {
+                Some(p) => format!("{}; {}", fmt_progress(&p), job.how_far(&p)),
+                None => "starting".to_owned(),
+            };
             text.push_str(&format!("\n    {}: {what}", job.id));
         }
         self.line(&text);

@@ -419,7 +419,9 @@ pub fn run_study(
             run_job_in_dir(&ctx, job, &plan.job_dir(&job.id), report)
         },
         |event| match event {
-            PoolEvent::Started(i) => ui.started(i, &todo[i].id),
+            PoolEvent::Started(i) => {
+                ui.started(i, &todo[i].id, super::cost::JobPlan::of(&todo[i].spec))
+            }
             PoolEvent::Event(i, e) => ui.event(i, &e),
             PoolEvent::Finished(i, result) => {
                 let outcome = task_outcome(result);

@@ -73,7 +73,12 @@ pub fn strain_schema() -> SchemaRef {
     let mut fields = vec![
         field("from_state", DataType::Utf8, "1", "State the increment starts from (pre)."),
         field("to_state", DataType::Utf8, "1", "State the increment ends in (a post state)."),
-        field("method", DataType::Utf8, "1", "cambou, cundall, liao or derivative."),
+        field(
+            "method",
+            DataType::Utf8,
+            "1",
+            "cambou, cundall, liao, derivative (spacing h) or derivative_box_means.",
+        ),
     ];
     fields.extend(index_fields());
     fields.push(field(
@@ -92,7 +97,7 @@ pub fn strain_schema() -> SchemaRef {
             name,
             DataType::Float64,
             "1",
-            &format!("Displacement gradient {what}; NaN unless flag is ok."),
+            &format!("Displacement gradient {what}; NaN unless flag is ok or one_sided."),
         ));
     }
     fields.push(field("uxx", DataType::Float64, "1", "Strain d u_x/d x, extension positive."));
@@ -104,7 +109,24 @@ pub fn strain_schema() -> SchemaRef {
         "rad",
         "Rotation (d u_y/d x - d u_x/d y)/2, counter-clockwise.",
     ));
-    fields.push(field("flag", DataType::Utf8, "1", "ok, too_few, singular or no_neighbour."));
+    fields.push(field(
+        "flag",
+        DataType::Utf8,
+        "1",
+        "ok, too_few, singular, no_neighbour or one_sided (a valid one-sided difference).",
+    ));
+    fields.push(field(
+        "x_at",
+        DataType::Float64,
+        "m",
+        "x the x-derivatives (uxx) refer to: box centre, or midpoint of the derivative stencil.",
+    ));
+    fields.push(field(
+        "y_at",
+        DataType::Float64,
+        "m",
+        "y the y-derivatives (uyy) refer to: box centre, or midpoint of the derivative stencil.",
+    ));
     Arc::new(Schema::new(fields))
 }
 
@@ -166,6 +188,8 @@ pub fn strain_batch(t: &StrainTable) -> arrow::error::Result<RecordBatch> {
         f64s(&t.uxy),
         f64s(&t.rotation),
         strings(t.flag.iter().map(|f| f.as_str())),
+        f64s(&t.x_at),
+        f64s(&t.y_at),
     ];
     RecordBatch::try_new(strain_schema(), columns)
 }

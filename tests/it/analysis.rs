@@ -186,10 +186,10 @@ fn rows(t: &StrainTable, method: StrainMethod) -> Vec<usize> {
     (0..t.len()).filter(|&k| t.method[k] == method).collect()
 }
 
-/// Rows of `method` with flag ok, asserting that there are at least `at_least`.
+/// Rows of `method` with a valid value (flag ok, or one_sided for the derivative methods),
+/// asserting that there are at least `at_least`.
 fn ok_rows(t: &StrainTable, method: StrainMethod, at_least: usize) -> Vec<usize> {
-    let ok: Vec<usize> =
-        rows(t, method).into_iter().filter(|&k| t.flag[k] == StrainFlag::Ok).collect();
+    let ok: Vec<usize> = rows(t, method).into_iter().filter(|&k| t.flag[k].has_value()).collect();
     assert!(ok.len() >= at_least, "{method:?}: only {} ok boxes", ok.len());
     ok
 }
@@ -212,14 +212,16 @@ fn spin(g: Gradient) -> f64 {
 }
 
 #[test]
-fn affine_field_is_recovered_by_cambou_cundall_and_derivative() {
+fn affine_field_is_recovered_by_cambou_cundall_and_derivative_with_box_means() {
     let pre = heap(1, 60);
     let post = displaced(&pre, affine(G, vec2(1e-3, -2e-3)), |_| 0.0);
     let central =
         AnalysisParams { derivative_scheme: DerivativeScheme::Central, ..Default::default() };
     for params in [AnalysisParams::default(), central] {
         let t = run(&pre, &post, &params).table;
-        for method in [StrainMethod::Cambou, StrainMethod::Cundall, StrainMethod::Derivative] {
+        for method in
+            [StrainMethod::Cambou, StrainMethod::Cundall, StrainMethod::DerivativeBoxMeans]
+        {
             for k in ok_rows(&t, method, 4) {
                 let err = max_gradient_error(t.gradient(k), G);
                 assert!(err < 1e-12, "{method:?} box ({}, {}): error {err:e}", t.ix[k], t.iy[k]);
@@ -282,7 +284,7 @@ fn rigid_rotation_gives_zero_strain_and_a_zero_liao_gradient() {
     let w = 0.2;
     let post = displaced(&pre, |x| perp(x) * w + vec2(2e-3, 1e-3), |_| w);
     let t = run(&pre, &post, &AnalysisParams::default()).table;
-    for method in [StrainMethod::Cambou, StrainMethod::Cundall, StrainMethod::Derivative] {
+    for method in [StrainMethod::Cambou, StrainMethod::Cundall, StrainMethod::DerivativeBoxMeans] {
         for k in ok_rows(&t, method, 4) {
             let worst = t.uxx[k].abs().max(t.uyy[k].abs()).max(t.uxy[k].abs());
             assert!(worst < 1e-12, "{method:?} box ({}, {}): strain {worst:e}", t.ix[k], t.iy[k]);
@@ -471,7 +473,13 @@ fn degenerate_boxes_are_flagged_with_nan() {
     let t = analyse(&AnalysisParams::default());
     assert_eq!(
         flags_of(&t, 0),
-        vec![(Cambou, TooFew, 1), (Cundall, TooFew, 2), (Liao, TooFew, 1), (Derivative, TooFew, 2)]
+        vec![
+            (Cambou, TooFew, 1),
+            (Cundall, TooFew, 2),
+            (Liao, TooFew, 1),
+            (Derivative, TooFew, 2),
+            (DerivativeBoxMeans, TooFew, 2)
+        ]
     );
     assert_eq!(
         flags_of(&t, 3),
@@ -479,12 +487,19 @@ fn degenerate_boxes_are_flagged_with_nan() {
             (Cambou, Singular, 3),
             (Cundall, Singular, 4),
             (Liao, Singular, 3),
-            (Derivative, NoNeighbour, 4)
+            (Derivative, NoNeighbour, 4),
+            (DerivativeBoxMeans, NoNeighbour, 4)
         ]
     );
     assert_eq!(
         flags_of(&t, 6),
-        vec![(Cambou, Ok, 4), (Cundall, Ok, 5), (Liao, Ok, 4), (Derivative, NoNeighbour, 5)]
+        vec![
+            (Cambou, Ok, 4),
+            (Cundall, Ok, 5),
+            (Liao, Ok, 4),
+            (Derivative, NoNeighbour, 5),
+            (DerivativeBoxMeans, NoNeighbour, 5)
+        ]
     );
     // With min_samples = 1 the single contact and the particle pair are singular instead.
     let t1 = analyse(&AnalysisParams { min_samples: 1, ..Default::default() });
@@ -494,7 +509,8 @@ fn degenerate_boxes_are_flagged_with_nan() {
             (Cambou, Singular, 1),
             (Cundall, Singular, 2),
             (Liao, Singular, 1),
-            (Derivative, NoNeighbour, 2)
+            (Derivative, NoNeighbour, 2),
+            (DerivativeBoxMeans, NoNeighbour, 2)
         ]
     );
     for t in [&t, &t1] {
@@ -520,7 +536,7 @@ fn degenerate_boxes_are_flagged_with_nan() {
 }
 
 #[test]
-fn derivative_flags_boxes_without_the_needed_neighbour() {
+fn derivative_falls_back_to_one_sided_differences_at_the_edges() {
     let pre = heap(7, 60);
     let post = displaced(&pre, affine(G, vec2(0.0, 0.0)), |_| 0.0);
     for scheme in [DerivativeScheme::Forward, DerivativeScheme::Central] {
@@ -534,28 +550,41 @@ fn derivative_flags_boxes_without_the_needed_neighbour() {
             .filter(|&k| t.n_used[k] >= params.min_samples)
             .map(|k| (t.ix[k], t.iy[k]))
             .collect();
-        let needed: &[(i32, i32)] = match scheme {
-            DerivativeScheme::Forward => &[(1, 0), (0, 1)],
-            DerivativeScheme::Central => &[(1, 0), (-1, 0), (0, 1), (0, -1)],
+        // The neighbours the requested stencil wants, per axis, and the fallback.
+        type Offsets = [[(i32, i32); 2]; 2];
+        let (wanted, fallback): (&[(i32, i32)], Offsets) = match scheme {
+            DerivativeScheme::Forward => (&[(1, 0), (0, 1)], [[(-1, 0), (0, -1)]; 2]),
+            DerivativeScheme::Central => {
+                (&[(1, 0), (-1, 0), (0, 1), (0, -1)], [[(1, 0), (-1, 0)], [(0, 1), (0, -1)]])
+            }
         };
-        let mut missing = 0;
+        let (mut one_sided, mut none) = (0, 0);
         for k in 0..t.len() {
             if t.n_used[k] < params.min_samples {
                 assert_eq!(t.flag[k], StrainFlag::TooFew);
                 continue;
             }
-            let complete =
-                needed.iter().all(|&(dx, dy)| present.contains(&(t.ix[k] + dx, t.iy[k] + dy)));
-            if complete {
-                assert_eq!(t.flag[k], StrainFlag::Ok, "box ({}, {})", t.ix[k], t.iy[k]);
+            let has = |&(dx, dy): &(i32, i32)| present.contains(&(t.ix[k] + dx, t.iy[k] + dy));
+            let axis_ok = |axis: usize| match scheme {
+                DerivativeScheme::Forward => has(&wanted[axis]) || has(&fallback[axis][axis]),
+                DerivativeScheme::Central => fallback[axis].iter().any(has),
+            };
+            let label = format!("{scheme:?} box ({}, {})", t.ix[k], t.iy[k]);
+            if wanted.iter().all(has) {
+                assert_eq!(t.flag[k], StrainFlag::Ok, "{label}");
+            } else if axis_ok(0) && axis_ok(1) {
+                assert_eq!(t.flag[k], StrainFlag::OneSided, "{label}");
+                assert!(t.uyy[k].is_finite() && t.uxx[k].is_finite(), "{label}");
+                one_sided += 1;
             } else {
-                assert_eq!(t.flag[k], StrainFlag::NoNeighbour, "box ({}, {})", t.ix[k], t.iy[k]);
+                assert_eq!(t.flag[k], StrainFlag::NoNeighbour, "{label}");
                 assert!(t.uyy[k].is_nan());
-                missing += 1;
+                none += 1;
             }
         }
-        assert!(missing > 0);
+        assert!(one_sided > 0 && none > 0, "{scheme:?}: {one_sided} one-sided, {none} none");
         if scheme == DerivativeScheme::Central {
+            // The bottom row has no −y neighbour: at best one-sided there.
             assert!((0..t.len()).filter(|&k| t.iy[k] == 0).all(|k| t.flag[k] != StrainFlag::Ok));
         }
     }
@@ -577,33 +606,102 @@ fn derivative_with_box_centre_spacing_is_the_papers_formula() {
         }
     }
     let mean = |ix, iy| sums.get(&(ix, iy)).filter(|e| e.0 >= 3).map(|e| e.1 / e.0 as f64);
-    for (scheme, step) in [(DerivativeScheme::Forward, 1.0), (DerivativeScheme::Central, 2.0)] {
+    for scheme in [DerivativeScheme::Forward, DerivativeScheme::Central] {
+        // The default spacing is the paper's h: no parameter needed beyond the scheme.
         let params = AnalysisParams {
             methods: vec![StrainMethod::Derivative],
             derivative_scheme: scheme,
-            derivative_spacing: DerivativeSpacing::BoxCentres,
             ..Default::default()
         };
+        assert_eq!(params.derivative_spacing, DerivativeSpacing::BoxCentres);
         let t = run(&pre, &post, &params).table;
-        let h = step * g.stride;
+        let h = g.stride;
+        let mut seen = [0usize; 2];
         for k in ok_rows(&t, StrainMethod::Derivative, 3) {
             let (ix, iy) = (t.ix[k], t.iy[k]);
-            let (xp, xm, yp, ym) = match scheme {
-                DerivativeScheme::Forward => {
-                    (mean(ix + 1, iy), mean(ix, iy), mean(ix, iy + 1), mean(ix, iy))
-                }
-                DerivativeScheme::Central => {
-                    (mean(ix + 1, iy), mean(ix - 1, iy), mean(ix, iy + 1), mean(ix, iy - 1))
-                }
+            let own = mean(ix, iy).unwrap();
+            // Per axis: (+ end, − end, distance, midpoint offset) as SPEC §8 describes it.
+            let axis = |plus: Option<Vec2>, minus: Option<Vec2>| match (scheme, plus, minus) {
+                (DerivativeScheme::Central, Some(p), Some(m)) => (p, m, 2.0 * h, 0.0),
+                (_, Some(p), _) => (p, own, h, 0.5 * h),
+                (_, None, Some(m)) => (own, m, h, -0.5 * h),
+                _ => unreachable!("box ({ix}, {iy}) has a value"),
             };
-            let (xp, xm, yp, ym) = (xp.unwrap(), xm.unwrap(), yp.unwrap(), ym.unwrap());
-            let uxx = (xp.x - xm.x) / h;
-            let uyy = (yp.y - ym.y) / h;
-            let uxy = 0.5 * (yp.x - ym.x) / h + 0.5 * (xp.y - xm.y) / h;
+            let (xp, xm, hx, ox) = axis(mean(ix + 1, iy), mean(ix - 1, iy));
+            let (yp, ym, hy, oy) = axis(mean(ix, iy + 1), mean(ix, iy - 1));
+            let uxx = (xp.x - xm.x) / hx;
+            let uyy = (yp.y - ym.y) / hy;
+            let uxy = 0.5 * (yp.x - ym.x) / hy + 0.5 * (xp.y - xm.y) / hx;
             for (got, want) in [(t.uxx[k], uxx), (t.uyy[k], uyy), (t.uxy[k], uxy)] {
                 assert!((got - want).abs() < 1e-12 * (1e-3 + want.abs()), "{got} vs {want}");
             }
+            // Placed at the midpoint of each axis' pair of box centres.
+            assert!((t.x_at[k] - (t.xc[k] + ox)).abs() < 1e-15, "x_at of ({ix}, {iy})");
+            assert!((t.y_at[k] - (t.yc[k] + oy)).abs() < 1e-15, "y_at of ({ix}, {iy})");
+            seen[usize::from(t.flag[k] == StrainFlag::OneSided)] += 1;
         }
+        assert!(seen[0] > 0 && seen[1] > 0, "{scheme:?}: ok and one-sided boxes {seen:?}");
+    }
+}
+
+/// A square lattice with 4 × 4 particles in every box of [`grid`], symmetric about each box
+/// centre, so that the box means sit on the box centres, h apart; a rectangle of `nx` × `ny`
+/// boxes (ix from −nx/2).
+fn lattice(nx: i32, ny: i32) -> StateSnapshot {
+    let g = grid();
+    let mut p = ParticleTable::default();
+    let mut id = 1;
+    for iy in 0..ny {
+        for ix in -nx / 2..nx - nx / 2 {
+            let b = g.bounds(BoxIndex { ix, iy });
+            for (i, j) in (0..4).flat_map(|i| (0..4).map(move |j| (i, j))) {
+                let q = g.side / 4.0;
+                let c = vec2(b.x0 + (f64::from(i) + 0.5) * q, b.y0 + (f64::from(j) + 0.5) * q);
+                push_particle(&mut p, id, false, c, 0.3 * q, 0.0);
+                id += 1;
+            }
+        }
+    }
+    StateSnapshot { time: 0.0, gravity: 9.81, particles: p, contacts: ContactTable::default() }
+}
+
+#[test]
+fn derivative_with_h_recovers_an_affine_field_where_box_means_are_h_apart() {
+    let pre = lattice(6, 4);
+    let post = displaced(&pre, affine(G, vec2(1e-3, 2e-3)), |_| 0.0);
+    for scheme in [DerivativeScheme::Forward, DerivativeScheme::Central] {
+        let params = AnalysisParams {
+            methods: vec![StrainMethod::Derivative, StrainMethod::DerivativeBoxMeans],
+            derivative_scheme: scheme,
+            ..Default::default()
+        };
+        let t = run(&pre, &post, &params).table;
+        for method in params.methods.clone() {
+            // Every box has a value: one-sided differences cover the rectangle's edges.
+            let ok = ok_rows(&t, method, 24);
+            assert_eq!(ok.len(), 24, "{scheme:?} {method:?}");
+            for k in ok {
+                let err = max_gradient_error(t.gradient(k), G);
+                assert!(err < 1e-12, "{scheme:?} {method:?} ({}, {}): {err:e}", t.ix[k], t.iy[k]);
+            }
+        }
+    }
+}
+
+#[test]
+fn derivative_with_h_departs_from_box_means_where_boxes_are_partly_filled() {
+    // An affine field on a heap: the box-means spacing recovers it everywhere, the paper's h
+    // does not where a box's particles sit off its centre (the free surface, the toe).
+    let pre = heap(13, 60);
+    let post = displaced(&pre, affine(G, vec2(0.0, 0.0)), |_| 0.0);
+    let t = run(&pre, &post, &AnalysisParams::default()).table;
+    let worst = ok_rows(&t, StrainMethod::Derivative, 4)
+        .into_iter()
+        .map(|k| max_gradient_error(t.gradient(k), G))
+        .fold(0.0, f64::max);
+    assert!(worst > 1e-3, "h spacing: worst error {worst:e}");
+    for k in ok_rows(&t, StrainMethod::DerivativeBoxMeans, 4) {
+        assert!(max_gradient_error(t.gradient(k), G) < 1e-12);
     }
 }
 
@@ -630,7 +728,7 @@ fn unmatched_particles_are_skipped_and_counted() {
     let used = |t: &StrainTable, m| rows(t, m).iter().map(|&k| t.n_used[k]).sum::<u32>();
     assert_eq!(used(&a.table, StrainMethod::Cundall), used(&full.table, StrainMethod::Cundall) - 2);
     assert!(used(&a.table, StrainMethod::Cambou) < used(&full.table, StrainMethod::Cambou));
-    for m in [StrainMethod::Cambou, StrainMethod::Cundall, StrainMethod::Derivative] {
+    for m in [StrainMethod::Cambou, StrainMethod::Cundall, StrainMethod::DerivativeBoxMeans] {
         for k in ok_rows(&a.table, m, 4) {
             assert!(max_gradient_error(a.table.gradient(k), G) < 1e-12);
         }
@@ -656,6 +754,66 @@ fn floor_contacts_count_only_when_asked() {
         }
     }
     assert!(more > 0);
+}
+
+#[test]
+fn floor_contacts_of_a_poured_pile_count_in_the_bottom_row_only() {
+    // A real pile: the floor polygons' tops are at the floor top, so every floor contact point
+    // lies on or below it, in no box; included, it belongs to the bottom-row box above it.
+    let states = crate::protocol::point_pile();
+    let (pre, post) = (&states[0], &states[1]);
+    let spec =
+        crate::protocol::small_spec(sandpile::protocol::params::ProtocolKind::PointSource, 300);
+    let without = AnalysisParams::default();
+    let with = AnalysisParams { include_floor_contacts: true, ..Default::default() };
+    let g = without.grid(spec.shapes.mean_diameter, pre.floor_top);
+    let analyse = |params: &AnalysisParams| {
+        let pre = NamedState { name: "pre", state: &pre.snapshot };
+        let post = NamedState { name: "post", state: &post.snapshot };
+        strain(pre, post, &g, params).unwrap().table
+    };
+    let (a, b) = (analyse(&without), analyse(&with));
+    assert_eq!(a.len(), b.len());
+    // Floor contacts, and the bottom-row boxes above their points (independent binning).
+    let p = &pre.snapshot.particles;
+    let fixed: BTreeSet<u32> = (0..p.len()).filter(|&k| p.fixed[k]).map(|k| p.id[k]).collect();
+    let c = &pre.snapshot.contacts;
+    let mut expected: std::collections::BTreeMap<i32, u32> = Default::default();
+    let mut floor = 0;
+    for k in 0..c.len() {
+        if fixed.contains(&c.i[k]) != fixed.contains(&c.j[k]) {
+            floor += 1;
+            assert!(c.sy[k] <= pre.floor_top, "floor contact above the floor top");
+            for bx in g.boxes_containing(vec2(c.sx[k], pre.floor_top)) {
+                assert_eq!(bx.iy, 0);
+                *expected.entry(bx.ix).or_default() += 1;
+            }
+        }
+    }
+    assert!(floor > 10, "{floor} floor contacts");
+    let mut changed = 0;
+    for k in 0..a.len() {
+        let (m, ix, iy) = (a.method[k], a.ix[k], a.iy[k]);
+        assert_eq!((m, ix, iy), (b.method[k], b.ix[k], b.iy[k]));
+        let contact_based = matches!(m, StrainMethod::Cambou | StrainMethod::Liao);
+        let same = a.gradient(k).dux_dx.to_bits() == b.gradient(k).dux_dx.to_bits()
+            && a.uyy[k].to_bits() == b.uyy[k].to_bits()
+            && a.uxy[k].to_bits() == b.uxy[k].to_bits();
+        if contact_based && iy == 0 {
+            let extra = expected.get(&ix).copied().unwrap_or(0);
+            assert_eq!(b.n_used[k], a.n_used[k] + extra, "{m:?} box ({ix}, 0)");
+            if extra == 0 {
+                assert!(same, "{m:?} box ({ix}, 0) changed without floor contacts");
+            } else if a.flag[k].has_value() {
+                assert!(!same, "{m:?} box ({ix}, 0) did not change");
+                changed += 1;
+            }
+        } else {
+            assert_eq!(a.n_used[k], b.n_used[k], "{m:?} box ({ix}, {iy})");
+            assert!(same, "{m:?} box ({ix}, {iy}) changed");
+        }
+    }
+    assert!(changed >= 4, "{changed} bottom-row Cambou/Liao boxes changed");
 }
 
 fn bits_of_boxes(t: &BoxTable) -> Vec<u64> {
@@ -729,7 +887,7 @@ fn analysis_is_deterministic_and_rows_are_ordered() {
     let keys: Vec<(i32, i32)> = (0..boxes.len()).map(|k| (boxes.iy[k], boxes.ix[k])).collect();
     assert!(keys.windows(2).all(|w| w[0] < w[1]));
     let t = &once.table;
-    assert_eq!(t.len(), 4 * keys.len());
+    assert_eq!(t.len(), StrainMethod::ALL.len() * keys.len());
     for (m, method) in StrainMethod::ALL.iter().enumerate() {
         for (k, key) in keys.iter().enumerate() {
             let row = m * keys.len() + k;

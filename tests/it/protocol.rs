@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use sandpile::engine::EngineError;
 use sandpile::model::snapshot::StateSnapshot;
-use sandpile::protocol::params::ProtocolKind;
+use sandpile::protocol::params::{PourUntil, ProtocolKind};
 use sandpile::protocol::{
     run_job, JobControl, JobError, JobSpec, Phase, Progress, RecordedState, StateSink,
 };
@@ -79,14 +79,25 @@ pub fn run_with_interval(
     Ok((sink.0, out.warnings))
 }
 
-fn point_pile() -> &'static Vec<RecordedState> {
+pub fn point_pile() -> &'static Vec<RecordedState> {
     static PILE: OnceLock<Vec<RecordedState>> = OnceLock::new();
     PILE.get_or_init(|| run(&small_spec(ProtocolKind::PointSource, 300), None, None).unwrap())
 }
 
+/// A line-source pile raining a fixed count (cheap; a flat-topped mound at this size).
 fn line_pile() -> &'static Vec<RecordedState> {
     static PILE: OnceLock<Vec<RecordedState>> = OnceLock::new();
-    PILE.get_or_init(|| run(&small_spec(ProtocolKind::LineSource, 300), None, None).unwrap())
+    PILE.get_or_init(|| {
+        let mut spec = small_spec(ProtocolKind::LineSource, 300);
+        spec.pour.until = Some(PourUntil::TargetCount);
+        run(&spec, None, None).unwrap()
+    })
+}
+
+/// A line-source pile raining until its heap is complete (the protocol's default; several
+/// minutes of CPU, so only the ignored test below builds it).
+fn complete_line_heap() -> Vec<RecordedState> {
+    run(&small_spec(ProtocolKind::LineSource, 300), None, None).unwrap()
 }
 
 fn floor_reaction(s: &StateSnapshot) -> f64 {
@@ -112,13 +123,27 @@ fn check_pile(states: &[RecordedState], label: &str) {
     let pre = &states[0];
     let p = &pre.snapshot.particles;
     let movable = p.fixed.iter().filter(|f| !**f).count();
-    // The line source spills particles off the floor edges while the pile settles.
-    assert!((240..=300).contains(&movable), "{label}: {movable} particles in the pile");
+    // The point source stops at the target; the line source rains until its heap is complete
+    // on a floor sized for 300 particles at 33° (the 1500-particle flank angle), so it holds
+    // about that many: 378 for this seed, 26 % over, since the floor's size is a
+    // triangle's and a small heap is not quite one (README, "Complete line-source heaps").
+    eprintln!("{label}: {movable} particles in the pile");
+    assert!((240..=400).contains(&movable), "{label}: {movable} particles in the pile");
     let a = pre.angle;
     eprintln!(
-        "{label}: angle of repose left {:.1}° right {:.1}° mean {:.1}°",
-        a.left_deg, a.right_deg, a.mean_deg
+        "{label}: angle of repose left {:.1}° right {:.1}° mean {:.1}°; triangle {:.1}° \
+         ({:.3} m high, {:.3} m base); {} removed; balance p95 {:.3}",
+        a.left_deg,
+        a.right_deg,
+        a.mean_deg,
+        a.triangle_mean_deg,
+        a.apex_height,
+        a.base_width,
+        pre.removed,
+        pre.balance.p95
     );
+    assert!(a.triangle_mean_deg > 10.0 && a.triangle_mean_deg < 45.0, "{label}: angle {a:?}");
+    assert!(pre.balance.p95.is_finite(), "{label}: {:?}", pre.balance);
     assert!(a.mean_deg > 15.0 && a.mean_deg < 40.0, "{label}: angle {a:?}");
     // No deep overlaps: every overlap is below a few percent of the smaller particle's area.
     let area: std::collections::BTreeMap<u32, f64> =
@@ -136,12 +161,17 @@ fn a_point_source_pile_comes_to_rest_with_a_plausible_angle() {
 }
 
 #[test]
-#[ignore = "the line source rains a fixed count onto a floor sized for 27°, giving a flat-topped \
-            mound whose flank fit is ill-defined at 300 particles (this seed: left 33°, right 51° \
-            at the floor edge); issue 13 item 7, fixed by the complete-heap protocol of branch \
-            issue13b, which carries its own version of this test"]
+#[ignore = "long physics run (a complete 300-particle line heap, about 10 min of CPU): \
+            cargo test --release -- --ignored"]
 fn a_line_source_pile_comes_to_rest_with_a_plausible_angle() {
-    check_pile(line_pile(), "line source");
+    let states = complete_line_heap();
+    check_pile(&states, "line source");
+    // A complete heap: particles spilled off the floor edges, and the triangle from apex to
+    // feet stands at the flanks' angle (a flat-topped mound's triangle is far shallower).
+    let pre = &states[0];
+    assert!(pre.removed > 0, "nothing spilled off the edges");
+    let a = pre.angle;
+    assert!((a.triangle_mean_deg - a.mean_deg).abs() < 5.0, "not a complete heap: {a:?}");
 }
 
 #[test]

@@ -62,6 +62,7 @@ fn method_factor(m: &str) -> f64 {
         "cundall" => 1.0,
         "liao" => 1.35,
         "derivative" => 0.9,
+        "derivative_box_means" => 0.95,
         _ => unreachable!(),
     }
 }
@@ -335,8 +336,11 @@ fn study(with_states: bool) -> Study {
                     left_deg: Some(angle - 0.5),
                     right_deg: Some(angle + 0.5),
                     mean_deg: Some(angle),
+                    triangle_mean_deg: Some(angle - 2.0),
                 })
                 .collect(),
+            seed: 1000 + u64::from(replica),
+            analysis: Some(sandpile::analysis::AnalysisParams::default()),
         });
         dir
     };
@@ -468,8 +472,8 @@ fn report_reduce_gives_known_means_and_standard_errors() {
     for k in 0..b.num_rows() {
         assert_eq!(methods.value(k) == "stress", to.is_null(k), "row {k}");
     }
-    // Two groups × (stress: 2 states × 3 components + strain: 4 methods × 3) × 5 boxes.
-    assert_eq!(b.num_rows(), 2 * (2 * 3 + 4 * 3) * 5);
+    // Two groups × (stress: 2 states × 3 components + strain: 5 methods × 3) × 5 boxes.
+    assert_eq!(b.num_rows(), 2 * (2 * 3 + 5 * 3) * 5);
     let x = b.column(6).as_primitive::<Float64Type>();
     let ix = b.column(5).as_primitive::<Int32Type>();
     let n = b.column(9).as_primitive::<UInt32Type>();
@@ -487,6 +491,7 @@ fn report_reduce_gives_known_means_and_standard_errors() {
     assert!(close(pre.angle_mean_deg.mean.unwrap(), 28.0, 1e-14));
     assert!(close(pre.angle_mean_deg.sd.unwrap(), 1.0, 1e-14));
     assert!(close(pre.angle_left_deg.mean.unwrap(), 27.5, 1e-14));
+    assert!(close(pre.triangle_mean_deg.mean.unwrap(), 26.0, 1e-14));
     assert!(close(pre.particles.mean.unwrap(), 6501.0, 1e-14));
     let strain = &point.strains[0];
     assert_eq!((strain.from_state.as_str(), strain.to_state.as_str()), ("pre", "post"));
@@ -631,8 +636,8 @@ fn report_figures_and_report_are_written() {
     let out = report::run(&s.out, &s.jobs).unwrap();
     let plan = figure_plan(&out.summary);
     assert_eq!(out.figures, plan);
-    // Per group: 1 strain profile, 2 stress maps, 1 pile, 1 μ_eff.
-    assert_eq!(plan.len(), 10, "{plan:#?}");
+    // Per group: 1 strain profile, 2 stress maps, 2 field maps, 1 pile, 1 μ_eff.
+    assert_eq!(plan.len(), 14, "{plan:#?}");
     let md = fs::read_to_string(&out.report).unwrap();
     for f in &plan {
         let bytes = fs::read(s.out.join(&f.file)).unwrap();
@@ -655,11 +660,13 @@ fn report_figures_and_report_are_written() {
     assert!(md.contains("Cambou vs Cundall"));
     assert!(md.contains("Liao vs Cundall"));
     assert!(!md.contains("NaN"), "{md}");
-    // A line-source pile without a dip, a point-source pile with one: both agree.
+    // The point-source group (3 piles) gets a verdict; the line-source group has 2 piles, an
+    // interval but no verdict.
     let dips: Vec<&str> =
         md.lines().filter(|l| l.contains("| dip of the bottom-row u_yy")).collect();
     assert_eq!(dips.len(), 2);
-    assert!(dips.iter().all(|l| l.contains("**agrees**")), "{dips:?}");
+    assert!(dips[1].contains("| point |") && dips[1].contains("**agrees**"), "{dips:?}");
+    assert!(dips[0].contains("fewer than 3 piles"), "{dips:?}");
 
     if let Some(dir) = keep {
         // For looking at the figures: SANDPILE_KEEP_FIGURES=/some/dir cargo test … report::
@@ -676,6 +683,90 @@ fn report_figures_and_report_are_written() {
     for (f, bytes) in plan.iter().zip(&before) {
         assert_eq!(&fs::read(s.out.join(&f.file)).unwrap(), bytes, "{} differs", f.file);
     }
+}
+
+#[test]
+fn report_fabric_and_mobilisation_fields_of_the_stored_states() {
+    // The synthetic heaps' contacts all lie in box (0, 0): vertical normals, two per square
+    // (rows + 1 − k squares in row k), and horizontal ones between neighbours. For 8 rows:
+    // 72 vertical and 28 horizontal, F_yy = 0.72, a = 2(0.72 − 0.28) = 0.88 along 90°.
+    let s = study(true);
+    reduce(&s.out, &s.jobs).unwrap();
+    let rows = read_fields(&s.out.join("reduced/fields.parquet")).unwrap();
+    let find = |group: &str, m: FieldMethod, state: &str, c: Component| {
+        rows.iter()
+            .find(|r| {
+                r.group == group
+                    && r.method == m
+                    && r.from_state == state
+                    && r.component == c
+                    && (r.ix, r.iy) == (0, 0)
+            })
+            .unwrap_or_else(|| panic!("no {group} {m:?} {state} {c:?} row"))
+    };
+    let f = FieldMethod::Fabric;
+    for state in ["pre", "post"] {
+        let yy = find("point", f, state, Component::FabricYy);
+        assert_eq!(yy.n, 3);
+        assert!(close(yy.mean, 0.72, 1e-14), "{yy:?}");
+        assert!(find("point", f, state, Component::FabricXy).mean.abs() < 1e-15);
+        let a = find("point", f, state, Component::FabricAnisotropy);
+        assert!(close(a.mean, 0.88, 1e-12) && a.sem.is_nan(), "{a:?}");
+        assert!(close(find("point", f, state, Component::FabricAngle).mean, 90.0, 1e-12));
+        // Line heaps of 6 rows: 42 vertical, 15 horizontal.
+        let yy = find("line", f, state, Component::FabricYy);
+        assert!(close(yy.mean, 42.0 / 57.0, 1e-14), "{yy:?}");
+    }
+    // Mobilisation: the mean of the heap's contact μ_eff, independently of the binning.
+    for (state, g, mobilisation) in [("pre", 9.81, 0.3), ("post", 0.9 * 9.81, 0.45)] {
+        let heap = heap(8, g, mobilisation);
+        let want = heap.contacts.mu_eff.iter().sum::<f64>() / heap.contacts.len() as f64;
+        let got = find("point", f, state, Component::MuEff);
+        assert!(close(got.mean, want, 1e-12), "{state}: {got:?} vs {want}");
+    }
+    // The major principal stress of a box carrying the weight vertically: no tilt. (The
+    // synthetic box table's own stresses decide it; only its presence and range are checked.)
+    let tilt = rows.iter().filter(|r| r.component == Component::MajorTilt);
+    assert!(tilt.clone().count() > 0);
+    assert!(tilt.clone().all(|r| r.mean > -90.0 && r.mean <= 90.0 && r.sem.is_nan()));
+}
+
+#[test]
+fn report_dip_tests_and_settings_are_in_the_summary_and_report() {
+    let s = study(true);
+    let out = report::run(&s.out, &s.jobs).unwrap();
+    let summary = read_summary(&s.out).unwrap();
+    assert_eq!(summary, out.summary);
+    assert_eq!(summary.analysis, Some(sandpile::analysis::AnalysisParams::default()));
+    for g in &summary.groups {
+        for st in &g.strains {
+            let cundall = st.dip_uyy.iter().find(|d| d.method == FieldMethod::Cundall).unwrap();
+            let t = cundall.test.as_ref().expect("a dip test");
+            assert_eq!(t.resamples, 2000);
+            assert_eq!(t.replicas as usize, g.jobs.used);
+            let (lo, r, hi) = (t.ratio_lo.unwrap(), t.ratio.unwrap(), t.ratio_hi.unwrap());
+            assert!(lo <= r && r <= hi, "{t:?}");
+            assert_eq!(t.dip, (t.replicas_with_centre >= 3).then_some(hi < 1.0));
+        }
+        assert!(g.states.iter().all(|st| st.dip_test_syy.is_some()));
+    }
+    let c = summary
+        .contrasts
+        .iter()
+        .find(|c| c.method == FieldMethod::Cundall)
+        .expect("a point-minus-line contrast");
+    assert_eq!((c.point_group.as_str(), c.line_group.as_str()), ("point", "line"));
+    let (d, lo, hi) =
+        (c.contrast.difference.unwrap(), c.contrast.lo.unwrap(), c.contrast.hi.unwrap());
+    assert!(lo <= d && d <= hi);
+    let md = fs::read_to_string(&out.report).unwrap();
+    assert!(md.contains("floor contacts **left out**"), "{md}");
+    assert!(md.contains("`derivative_spacing = \"box_centres\"`"));
+    assert!(
+        md.contains("| dip ratio R point minus line (Cundall u_yy), pre → post | point − line |")
+    );
+    // Rerun: the bootstrap is seeded, the summary identical.
+    assert_eq!(reduce(&s.out, &s.jobs).unwrap(), summary);
 }
 
 #[test]
@@ -779,6 +870,8 @@ fn report_real_small_piles_end_to_end() {
                         done: false,
                         failure: Some(e.to_string()),
                         states: vec![],
+                        seed: spec.seed,
+                        analysis: Some(params.clone()),
                     });
                     continue;
                 }
@@ -800,6 +893,7 @@ fn report_real_small_piles_end_to_end() {
                     left_deg: finite(s.angle.left_deg),
                     right_deg: finite(s.angle.right_deg),
                     mean_deg: finite(s.angle.mean_deg),
+                    triangle_mean_deg: finite(s.angle.triangle_mean_deg),
                 });
             }
             let pre = NamedState { name: &states[0].name, state: &states[0].snapshot };
@@ -819,6 +913,8 @@ fn report_real_small_piles_end_to_end() {
                 done: true,
                 failure: None,
                 states: records,
+                seed: spec.seed,
+                analysis: Some(params.clone()),
             });
         }
     }
@@ -863,7 +959,8 @@ fn report_quick_study_end_to_end() {
     assert_eq!(outcome.summary.jobs.used, plan.jobs.len() - failed);
     assert_eq!(outcome.summary.jobs.failed, failed);
     let groups_with_data = outcome.summary.groups.iter().filter(|g| g.jobs.used > 0).count();
-    assert_eq!(outcome.figures.len(), 5 * groups_with_data);
+    // Per group: strain profile, 2 stress maps, 2 field maps, pile, μ_eff; plus one RVE figure.
+    assert_eq!(outcome.figures.len(), 8 * groups_with_data);
     let md = fs::read_to_string(&outcome.report).unwrap();
     for f in &outcome.figures {
         let bytes = fs::read(out.join(&f.file)).unwrap();
@@ -873,6 +970,13 @@ fn report_quick_study_end_to_end() {
     // Every group with data has all four methods and both states.
     for g in outcome.summary.groups.iter().filter(|g| g.jobs.used > 0) {
         assert_eq!(g.states.len(), 2, "{}", g.group);
-        assert_eq!(g.strains[0].dip_uyy.len(), 4, "{}", g.group);
+        assert_eq!(g.strains[0].dip_uyy.len(), 5, "{}", g.group);
+        // The derivative method (h and box means) has values in the bottom row.
+        for d in g.strains[0].dip_uyy.iter().filter(|d| {
+            matches!(d.method, FieldMethod::Derivative | FieldMethod::DerivativeBoxMeans)
+        }) {
+            assert!(d.dip.sign != 0, "{}: no eligible {:?} box", g.group, d.method);
+        }
     }
+    assert!(md.contains("## RVE-size convergence"));
 }

@@ -14,12 +14,23 @@
 //! - [`cundall`]: movable particles in the box, centred positions and displacements; least
 //!   squares of dU ≈ G·X.
 //! - [`liao`]: as Cambou, with the contact-point displacements du^{pc} = du^p + dθ^p ẑ×(s − x^p).
-//! - [`derivative`]: finite differences of box-mean displacements between neighbouring boxes.
+//! - [`derivative`]: finite differences of box-mean displacements between neighbouring boxes,
+//!   divided by `derivative_spacing` (default: h = stride, SPEC §8); the
+//!   `derivative_box_means` method is the same with the mean-position spacing.
 //!
 //! Contacts (i, j) count with p = i, q = j. Contacts with a fixed floor particle are left out of
 //! Cambou and Liao unless [`AnalysisParams::include_floor_contacts`] is set, in which case the
 //! floor particle has du = 0 and dθ = 0; contacts between two fixed particles never count, nor do
 //! contacts one of whose movable particles is unmatched.
+//!
+//! A floor contact's point lies on or below the floor top (the floor polygons' highest corners
+//! are at the floor top), where no box is. When floor contacts are included, such a contact
+//! belongs to the bottom-row boxes above its contact point's x: it is binned at
+//! (s_x, max(s_y, floor_top)). Its branch vector and Liao's r^{pc} keep the true s.
+//!
+//! Every row carries `x_at`, `y_at`: the x to which its x-derivatives (∂u_x/∂x, ∂u_y/∂x) refer
+//! and the y to which its y-derivatives refer. For the best fits that is the box centre; for
+//! the derivative method the midpoint of the stencil's two boxes ([`derivative`]).
 //!
 //! A box whose fit has fewer than [`AnalysisParams::min_samples`] samples is flagged
 //! [`StrainFlag::TooFew`]; a normal matrix whose reciprocal condition number λ_min/λ_max is
@@ -52,14 +63,23 @@ pub enum StrainMethod {
     Cundall,
     /// Liao et al. 1997: best fit of contact-point relative displacements, rotations included.
     Liao,
-    /// Finite differences of box-mean displacements.
+    /// Finite differences of box-mean displacements, divided by `derivative_spacing`
+    /// (default: the box spacing h, SPEC §8).
     Derivative,
+    /// The derivative method with differences of the boxes' mean positions as spacing
+    /// (`derivative_spacing = "box_means"`), shown beside the paper's.
+    DerivativeBoxMeans,
 }
 
 impl StrainMethod {
     /// All methods, in the default output order.
-    pub const ALL: [StrainMethod; 4] =
-        [StrainMethod::Cambou, StrainMethod::Cundall, StrainMethod::Liao, StrainMethod::Derivative];
+    pub const ALL: [StrainMethod; 5] = [
+        StrainMethod::Cambou,
+        StrainMethod::Cundall,
+        StrainMethod::Liao,
+        StrainMethod::Derivative,
+        StrainMethod::DerivativeBoxMeans,
+    ];
 
     /// Name as stored in the `method` column (same as its serde name).
     pub fn as_str(self) -> &'static str {
@@ -68,6 +88,7 @@ impl StrainMethod {
             StrainMethod::Cundall => "cundall",
             StrainMethod::Liao => "liao",
             StrainMethod::Derivative => "derivative",
+            StrainMethod::DerivativeBoxMeans => "derivative_box_means",
         }
     }
 }
@@ -82,9 +103,12 @@ pub enum StrainFlag {
     TooFew,
     /// Normal matrix singular or ill-conditioned (rcond < `rcond_min`); values NaN.
     Singular,
-    /// Derivative method: a neighbouring box needed by the stencil is absent or has fewer than
-    /// `min_samples` particles; values NaN.
+    /// Derivative method: along one axis neither neighbour the stencil could use is present
+    /// with `min_samples` particles; values NaN.
     NoNeighbour,
+    /// Derivative method: a neighbour of the requested stencil was missing and the one-sided
+    /// difference with the opposite neighbour was used; a valid estimate.
+    OneSided,
 }
 
 impl StrainFlag {
@@ -95,7 +119,13 @@ impl StrainFlag {
             StrainFlag::TooFew => "too_few",
             StrainFlag::Singular => "singular",
             StrainFlag::NoNeighbour => "no_neighbour",
+            StrainFlag::OneSided => "one_sided",
         }
+    }
+
+    /// True when the row holds a valid estimate (`ok` or `one_sided`).
+    pub fn has_value(self) -> bool {
+        matches!(self, StrainFlag::Ok | StrainFlag::OneSided)
     }
 }
 
@@ -147,12 +177,14 @@ pub(crate) struct BoxStrain {
     pub n_used: usize,
     pub gradient: Gradient,
     pub flag: StrainFlag,
+    /// (x, y) to which the x- and y-derivatives refer; `None`: the box centre.
+    pub at: Option<Vec2>,
 }
 
 impl BoxStrain {
     /// A flagged box: NaN values.
     pub fn flagged(n_used: usize, flag: StrainFlag) -> Self {
-        Self { n_used, gradient: Gradient::NAN, flag }
+        Self { n_used, gradient: Gradient::NAN, flag, at: None }
     }
 }
 
@@ -164,7 +196,8 @@ pub struct StrainTable {
     /// Names of the pre and post states.
     pub from_state: Vec<String>,
     pub to_state: Vec<String>,
-    /// Method of the row (`method` column: "cambou" | "cundall" | "liao" | "derivative").
+    /// Method of the row (`method` column: "cambou" | "cundall" | "liao" | "derivative" |
+    /// "derivative_box_means").
     pub method: Vec<StrainMethod>,
     /// Box column and row, bounds and centre in m, as in [`crate::analysis::BoxTable`].
     pub ix: Vec<i32>,
@@ -189,8 +222,14 @@ pub struct StrainTable {
     pub uxy: Vec<f64>,
     /// ½(∂u_y/∂x − ∂u_x/∂y), counter-clockwise, in rad.
     pub rotation: Vec<f64>,
-    /// Quality flag (`flag` column: "ok" | "too_few" | "singular" | "no_neighbour").
+    /// Quality flag (`flag` column: "ok" | "too_few" | "singular" | "no_neighbour" |
+    /// "one_sided"); values are NaN unless ok or one_sided.
     pub flag: Vec<StrainFlag>,
+    /// x in m to which the x-derivatives (∂u_x/∂x, ∂u_y/∂x) refer, and y in m to which the
+    /// y-derivatives refer: the box centre for the best fits, the midpoint of the stencil's
+    /// boxes for the derivative methods (module documentation of [`derivative`]).
+    pub x_at: Vec<f64>,
+    pub y_at: Vec<f64>,
 }
 
 impl StrainTable {
@@ -237,6 +276,8 @@ impl StrainTable {
         self.uxy.extend(other.uxy);
         self.rotation.extend(other.rotation);
         self.flag.extend(other.flag);
+        self.x_at.extend(other.x_at);
+        self.y_at.extend(other.y_at);
     }
 }
 
@@ -334,7 +375,7 @@ impl NormalEquations {
 /// Wraps M = Gᵀ as an ok result, or flags `singular` if any entry is not finite.
 pub(crate) fn finite_or_singular(n_used: usize, m: &Matrix2<f64>) -> BoxStrain {
     if m.iter().all(|v| v.is_finite()) {
-        BoxStrain { n_used, gradient: Gradient::from_transposed(m), flag: StrainFlag::Ok }
+        BoxStrain { n_used, gradient: Gradient::from_transposed(m), flag: StrainFlag::Ok, at: None }
     } else {
         BoxStrain::flagged(n_used, StrainFlag::Singular)
     }
@@ -417,8 +458,18 @@ pub fn strain(
             usable.then_some((p, q))
         })
         .collect();
-    let points: Vec<Option<Vec2>> =
-        pairs.iter().enumerate().map(|(k, pq)| pq.map(|_| vec2(c.sx[k], c.sy[k]))).collect();
+    // A floor contact belongs to the bottom-row boxes above its point (module documentation).
+    let points: Vec<Option<Vec2>> = pairs
+        .iter()
+        .enumerate()
+        .map(|(k, pq)| {
+            pq.map(|(p, q)| {
+                let floor = a.fixed[p] || a.fixed[q];
+                let y = if floor { c.sy[k].max(grid.floor_top) } else { c.sy[k] };
+                vec2(c.sx[k], y)
+            })
+        })
+        .collect();
     let binning = Binning::particles(grid, a).with_contacts(grid, &points);
     let inc = Increment { pre: pre.state, grid, params, du, dtheta, pairs, binning };
 
@@ -429,6 +480,9 @@ pub fn strain(
             StrainMethod::Cundall => cundall::strain(&inc),
             StrainMethod::Liao => liao::strain(&inc),
             StrainMethod::Derivative => derivative::strain(&inc),
+            StrainMethod::DerivativeBoxMeans => {
+                derivative::strain_with(&inc, derivative::DerivativeSpacing::BoxMeans)
+            }
         };
         push_rows(&mut table, &inc, (pre.name, post.name), method, &results);
     }
@@ -469,6 +523,9 @@ fn push_rows(
         t.uxy.push(g.uxy());
         t.rotation.push(g.rotation());
         t.flag.push(r.flag);
+        let at = r.at.unwrap_or(vec2(xc, yc));
+        t.x_at.push(at.x);
+        t.y_at.push(at.y);
     }
 }
 
@@ -522,8 +579,13 @@ mod tests {
         for m in StrainMethod::ALL {
             assert_eq!(serde_json::to_string(&m).unwrap(), format!("\"{}\"", m.as_str()));
         }
-        for f in [StrainFlag::Ok, StrainFlag::TooFew, StrainFlag::Singular, StrainFlag::NoNeighbour]
-        {
+        for f in [
+            StrainFlag::Ok,
+            StrainFlag::TooFew,
+            StrainFlag::Singular,
+            StrainFlag::NoNeighbour,
+            StrainFlag::OneSided,
+        ] {
             assert_eq!(serde_json::to_string(&f).unwrap(), format!("\"{}\"", f.as_str()));
         }
     }
