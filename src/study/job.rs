@@ -61,6 +61,9 @@ pub enum JobOutcome {
     Done { wall_seconds: f64, resumed_from: Option<f64> },
     /// Was complete already.
     AlreadyDone,
+    /// Was complete already with other analysis settings: its stored states were analysed
+    /// again with the plan's (the simulation did not run).
+    Reanalysed { wall_seconds: f64 },
     /// Another live process holds the job.
     Busy(String),
     /// Failed (recorded in `job.json`); the reason.
@@ -84,6 +87,9 @@ impl JobOutcome {
                 format!("done in {wall_seconds:.1} s (resumed from t = {t:.4} s)")
             }
             JobOutcome::AlreadyDone => "already done".into(),
+            JobOutcome::Reanalysed { wall_seconds } => {
+                format!("re-analysed with the plan's analysis settings in {wall_seconds:.1} s")
+            }
             JobOutcome::Busy(why) => format!("skipped: {why}"),
             JobOutcome::Failed(why) => format!("FAILED: {why}"),
             JobOutcome::Cancelled { time } => {
@@ -91,6 +97,45 @@ impl JobOutcome {
             }
             JobOutcome::Aborted => "aborted (test hook)".into(),
             JobOutcome::NotStarted => "not started (interrupted)".into(),
+        }
+    }
+}
+
+/// Analyses the stored states of done job `record` again with the plan's analysis settings,
+/// under the job's lock. On failure the job is marked failed (its states stay; the next run
+/// re-simulates it, as for any failed job).
+fn reanalyse(
+    job: &PlannedJob,
+    dir: &Path,
+    mut record: JobRecord,
+    lock: JobLock,
+    events: &dyn Fn(JobEvent),
+) -> anyhow::Result<JobOutcome> {
+    events(JobEvent::Analyzing);
+    let clock = Instant::now();
+    let analysis = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        analyze_job(job, dir, &job.analysis)
+    }));
+    let wall_seconds = clock.elapsed().as_secs_f64();
+    let analysis = match analysis {
+        Ok(result) => result.map_err(|e| format!("re-analysis failed: {e:#}")),
+        Err(payload) => Err(format!("re-analysis panicked: {}", panic_message(payload.as_ref()))),
+    };
+    record.analysis_params = job.analysis.clone();
+    match analysis {
+        Ok(a) => {
+            record.analysis = Some(a);
+            record.write(dir)?;
+            drop(lock);
+            Ok(JobOutcome::Reanalysed { wall_seconds })
+        }
+        Err(reason) => {
+            record.analysis = None;
+            record.failure = Some(reason.clone());
+            record.status = JobStatus::Failed;
+            record.ended = Some(now_rfc3339());
+            record.write(dir)?;
+            Ok(JobOutcome::Failed(reason))
         }
     }
 }
@@ -217,7 +262,7 @@ fn run_locked(
     sweep_temporaries(dir, job)?;
     let previous = JobRecord::read(dir)?;
     if let Some(p) = &previous {
-        if p.spec != job.spec || p.analysis_params != job.analysis {
+        if p.spec != job.spec {
             anyhow::bail!(
                 "{} was written for other parameters than the plan's (use a new output \
                  directory, or --force to move it aside)",
@@ -225,11 +270,17 @@ fn run_locked(
             );
         }
         if p.status == JobStatus::Done {
-            return Ok(JobOutcome::AlreadyDone);
+            if p.analysis_params == job.analysis {
+                return Ok(JobOutcome::AlreadyDone);
+            }
+            let record = previous.expect("checked above");
+            return reanalyse(job, dir, record, lock, events);
         }
     }
     let reason = rerun_reason(previous.as_ref());
     let mut record = previous.unwrap_or_else(|| JobRecord::new(ctx.study, job));
+    // An unfinished job analyses its states with the plan's settings of today.
+    record.analysis_params = job.analysis.clone();
     let mut warnings = Vec::new();
     if let Some(message) = lock.recovery_message() {
         events(JobEvent::Warning(message.clone()));

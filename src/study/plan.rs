@@ -61,11 +61,12 @@ pub struct PlannedJob {
     pub analysis: AnalysisParams,
 }
 
-/// What the job id hashes.
+/// What the job id hashes: the simulation's parameters only. Analysis settings are not part
+/// of a job's identity, so changing them re-analyses the stored states of a done job instead
+/// of simulating it again (a paper-size pile costs days).
 #[derive(Serialize)]
 struct Identity<'a> {
     spec: &'a JobSpec,
-    analysis: &'a AnalysisParams,
 }
 
 impl PlannedJob {
@@ -76,8 +77,8 @@ impl PlannedJob {
 }
 
 /// The id of a job with these parameters.
-pub fn job_id(group: &str, replica: u32, spec: &JobSpec, analysis: &AnalysisParams) -> String {
-    let identity = serde_json::to_vec(&Identity { spec, analysis }).expect("serialises");
+pub fn job_id(group: &str, replica: u32, spec: &JobSpec) -> String {
+    let identity = serde_json::to_vec(&Identity { spec }).expect("serialises");
     let hash = blake3::hash(&identity).to_hex();
     format!("{group}-{replica:03}-{}", &hash[..8])
 }
@@ -119,7 +120,7 @@ impl Plan {
                 spec.seed = job_seed(manifest.seed, &group.name, replica);
                 let analysis = manifest.defaults.analysis.clone();
                 jobs.push(PlannedJob {
-                    id: job_id(&group.name, replica, &spec, &analysis),
+                    id: job_id(&group.name, replica, &spec),
                     group: group.name.clone(),
                     replica,
                     spec,

@@ -120,7 +120,14 @@ impl RunSummary {
     pub fn unfinished(&self) -> usize {
         self.jobs
             .iter()
-            .filter(|(_, o)| !matches!(o, JobOutcome::Done { .. } | JobOutcome::AlreadyDone))
+            .filter(|(_, o)| {
+                !matches!(
+                    o,
+                    JobOutcome::Done { .. }
+                        | JobOutcome::AlreadyDone
+                        | JobOutcome::Reanalysed { .. }
+                )
+            })
             .count()
     }
 
@@ -222,9 +229,7 @@ pub fn find_superseded(plan: &Plan) -> anyhow::Result<Vec<Superseded>> {
         let record = JobRecord::read(&dir).ok().flatten();
         let planned = plan.jobs.iter().find(|j| j.id == name);
         let why = match (planned, &record) {
-            (Some(job), Some(r)) if r.spec != job.spec || r.analysis_params != job.analysis => {
-                parameter_differences(r, job)
-            }
+            (Some(job), Some(r)) if r.spec != job.spec => parameter_differences(r, job),
             (Some(_), _) => continue,
             (None, Some(r)) => {
                 match plan.jobs.iter().find(|j| j.group == r.group && j.replica == r.replica) {
@@ -362,7 +367,11 @@ pub fn run_study(
         .iter()
         .copied()
         .filter(|job| {
-            !matches!(JobRecord::read(&plan.job_dir(&job.id)), Ok(Some(r)) if r.status == JobStatus::Done)
+            // Done with other analysis settings: handed over to be re-analysed.
+            !matches!(
+                JobRecord::read(&plan.job_dir(&job.id)),
+                Ok(Some(r)) if r.status == JobStatus::Done && r.analysis_params == job.analysis
+            )
         })
         .collect();
     let workers = opts.workers.unwrap_or_else(cores).max(1);
@@ -493,6 +502,7 @@ pub fn describe_summary(summary: &RunSummary, manifest: &Path) -> String {
     let count = |f: fn(&JobOutcome) -> bool| summary.jobs.iter().filter(|(_, o)| f(o)).count();
     let now = count(|o| matches!(o, JobOutcome::Done { .. }));
     let before = count(|o| matches!(o, JobOutcome::AlreadyDone));
+    let reanalysed = count(|o| matches!(o, JobOutcome::Reanalysed { .. }));
     let busy = count(|o| matches!(o, JobOutcome::Busy(_)));
     let failed = summary.failed();
     let mut text = format!(
@@ -502,6 +512,12 @@ pub fn describe_summary(summary: &RunSummary, manifest: &Path) -> String {
         summary.unfinished() - failed.len(),
         summary.output.display()
     );
+    if reanalysed > 0 {
+        text.push_str(&format!(
+            "\n{reanalysed} done jobs were re-analysed with the manifest's analysis settings \
+             (their simulations did not run again)"
+        ));
+    }
     let again = format!("study run {}", manifest.display());
     if !failed.is_empty() {
         text.push_str("\nfailed jobs:");

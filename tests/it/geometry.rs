@@ -129,7 +129,12 @@ fn brute_force_crossings(a: &[Vec2], b: &[Vec2]) -> Vec<Vec2> {
 /// Plain Sutherland–Hodgman: A clipped by every edge of B in order, no shortcuts. Returns the
 /// overlap area (0 if empty).
 fn reference_clip_area(a: &[Vec2], b: &[Vec2]) -> f64 {
-    let mut cur: Vec<Vec2> = a.to_vec();
+    // Clip about A's first corner: far from the origin (0.6 m) the plain clip's round-off
+    // (~1e-16 m of position, ~1e-15 m² of area) would exceed the slivers it is compared with.
+    let origin = a[0];
+    let a: Vec<Vec2> = a.iter().map(|v| v - origin).collect();
+    let b: Vec<Vec2> = b.iter().map(|v| v - origin).collect();
+    let mut cur: Vec<Vec2> = a;
     for j in 0..b.len() {
         let (p, e) = (b[j], b[(j + 1) % b.len()] - b[j]);
         let d = |v: Vec2| cross(e, v - p);
@@ -701,6 +706,42 @@ fn degenerate_pair(
     (a, b.iter().map(|v| v + shift).collect())
 }
 
+/// The area below which the narrow phase calls an overlap zero (its documented round-off
+/// threshold, `overlap.rs`: twice the area below 128 ulps · L · (L + |o|)), bounded above with
+/// L the smaller polygon's max-norm extent and |o| the largest coordinate magnitude, m².
+fn round_off_area(a: &[Vec2], b: &[Vec2]) -> f64 {
+    let extent = |p: &[Vec2]| {
+        let (x0, x1) = p.iter().fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(v.x), h.max(v.x)));
+        let (y0, y1) = p.iter().fold((f64::MAX, f64::MIN), |(l, h), v| (l.min(v.y), h.max(v.y)));
+        (x1 - x0).max(y1 - y0)
+    };
+    let l = extent(a).min(extent(b));
+    let o = a.iter().chain(b).map(|v| v.x.abs().max(v.y.abs())).fold(0.0, f64::max);
+    0.5 * 128.0 * f64::EPSILON * l * (l + o)
+}
+
+/// A case the proptest below once found: B is A mirrored about a shared edge and pushed
+/// 6.8e-15 m into A, an overlap of 4.1e-17 m² (1e-11 of the smaller polygon) 0.6 m from the
+/// origin, where the narrow phase's round-off threshold is about that size: it calls the pair
+/// separate. Every oracle must agree within that threshold (the plain clip, run far from the
+/// origin, used to find 10 times more).
+#[test]
+fn a_mirrored_pair_pushed_together_by_round_off_is_separate_for_every_oracle() {
+    let (a, b) = degenerate_pair(13817231100545202049, 0, 0, 12, 4.481027408526874);
+    let smaller = mass_properties_polygon(&a).area.min(mass_properties_polygon(&b).area);
+    for (p, q) in [(&a, &b), (&b, &a)] {
+        let clipped = reference_clip_area(p, q);
+        match overlap_polygon_polygon(p, q) {
+            Overlap::Separate => {
+                let zero = round_off_area(p, q).max(1e-11 * smaller);
+                assert!(clipped <= zero, "plain clip {clipped:e} above {zero:e}");
+            }
+            Overlap::Overlapping(g) => assert!(close(g.area, clipped, 1e-11 * smaller)),
+            Overlap::Contained => panic!("contained"),
+        }
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig {
         cases: 3000,
@@ -724,7 +765,8 @@ proptest! {
             match overlap_polygon_polygon(p, q) {
                 Overlap::Separate => {
                     prop_assert!(expected <= geo_floor, "geo {expected:e}");
-                    prop_assert!(reference_clip_area(p, q) <= 1e-11 * smaller);
+                    let zero = round_off_area(p, q).max(1e-11 * smaller);
+                    prop_assert!(reference_clip_area(p, q) <= zero);
                 }
                 Overlap::Contained => prop_assert!(false, "contained"),
                 Overlap::Overlapping(g) => {

@@ -162,7 +162,7 @@ fn a_point_source_pile_comes_to_rest_with_a_plausible_angle() {
 
 #[test]
 #[ignore = "long physics run (a complete 300-particle line heap, about 10 min of CPU): \
-            cargo test --release -- --ignored"]
+            cargo test --release --test it -- --ignored"]
 fn a_line_source_pile_comes_to_rest_with_a_plausible_angle() {
     let states = complete_line_heap();
     check_pile(&states, "line source");

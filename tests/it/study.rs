@@ -617,6 +617,50 @@ fn study_second_run_skips_and_changed_parameters_are_refused() {
     assert!(!output.join("jobs").join(&same.jobs[0].id).exists());
 }
 
+/// Analysis settings are not part of a job's identity: changing them re-analyses the stored
+/// states of a done job (same id, no new attempt, states untouched), to the same bytes a run
+/// from scratch with those settings writes.
+#[test]
+fn study_changed_analysis_settings_reanalyse_without_simulating() {
+    let r = reference();
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("out");
+    copy_dir(&r.output, &output);
+    let text = tiny_manifest(400.0).replace(
+        r#"    "relaxation""#,
+        r#"    "analysis": { "box_side_diameters": 6 },
+    "relaxation""#,
+    );
+    let file = dir.path().join("tiny.json");
+    std::fs::write(&file, &text).unwrap();
+    let plan = Plan::load(&file, Some(&output)).unwrap();
+    assert_eq!(plan.jobs[0].id, r.plan.jobs[0].id, "the analysis changed the job id");
+    let cancel = AtomicBool::new(false);
+    let summary = run_study(&plan, &quiet(None), &cancel).unwrap();
+    assert!(matches!(summary.jobs[0].1, JobOutcome::Reanalysed { .. }), "{:?}", summary.jobs);
+    assert_eq!(summary.exit_code(), 0);
+    let job_dir = output.join("jobs").join(&plan.jobs[0].id);
+    let record = JobRecord::read(&job_dir).unwrap().unwrap();
+    let before = JobRecord::read(&r.output.join("jobs").join(&plan.jobs[0].id)).unwrap().unwrap();
+    assert_eq!(record.attempts.len(), before.attempts.len(), "the job was simulated again");
+    assert_eq!(record.analysis_params.box_side_diameters, 6.0);
+    assert_eq!(record.analysis.as_ref().unwrap().params.box_side_diameters, 6.0);
+    let files = parquet_files(&output);
+    for (name, bytes) in &r.files {
+        let is_analysis = name.contains("/analysis/");
+        assert_eq!(files[name] == *bytes, !is_analysis, "{name}: changed = {}", is_analysis);
+    }
+    // The same bytes as a run from scratch with these settings.
+    let fresh = dir.path().join("fresh");
+    let fresh_plan = Plan::load(&file, Some(&fresh)).unwrap();
+    let summary = run_study(&fresh_plan, &quiet(None), &cancel).unwrap();
+    assert!(matches!(summary.jobs[0].1, JobOutcome::Done { .. }));
+    assert_same_files(&parquet_files(&fresh), &files);
+    // And then it is done.
+    let summary = run_study(&plan, &quiet(None), &cancel).unwrap();
+    assert_eq!(summary.jobs[0].1, JobOutcome::AlreadyDone);
+}
+
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
     for entry in std::fs::read_dir(from).unwrap() {
