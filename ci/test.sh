@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The project's whole test: formatting, lints, the test suite with optimisation, the quick study
-# end to end, and its outputs opened with Python (polars and pandas).
+# end to end, and its outputs opened with Python (polars and pandas) and, exported, with VTK.
 # Run from anywhere: bash ci/test.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -33,8 +33,16 @@ venv=target/ci-venv
 if [ ! -x "$venv/bin/python" ]; then
     python3 -m venv "$venv"
 fi
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check polars pandas pyarrow
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check polars pandas pyarrow vtk
 "$venv/bin/python" ci/check_outputs.py target/ci-quick
+
+echo "== study export --format vtk, read back with the VTK library (ci/check_vtk.py)"
+"$study" export studies/quick.json --study-output target/ci-quick --format vtk
+# A tiny study that records history frames (output.frames_every).
+rm -rf target/ci-frames
+"$study" run ci/studies/frames-test.json --output target/ci-frames --progress quiet
+"$study" export ci/studies/frames-test.json --study-output target/ci-frames --format vtk
+"$venv/bin/python" ci/check_vtk.py target/ci-quick target/ci-frames
 
 echo "== study slurm on a single-node Slurm (ci/slurm-test.sh; skipped where Slurm cannot run)"
 set +e

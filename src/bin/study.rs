@@ -128,6 +128,27 @@ enum Command {
         #[arg(long)]
         from: Option<String>,
     },
+    /// Export stored states (and a job's history frames) for ParaView or OVITO: of a job
+    /// directory (or any directory of states), or of every done job of a manifest.
+    Export {
+        /// A job directory (runs/<study>/jobs/<id>) or a study manifest (.json).
+        target: PathBuf,
+        /// File format.
+        #[arg(long, value_enum, default_value_t = ExportFormat::Vtk)]
+        format: ExportFormat,
+        /// Where the files go (default: <job dir>/vtk; for a manifest, DIR/<job id>/).
+        #[arg(long, value_name = "DIR")]
+        output: Option<PathBuf>,
+        /// The study's output directory, for a manifest (overrides the manifest's).
+        #[arg(long, value_name = "DIR")]
+        study_output: Option<PathBuf>,
+        /// States to export, comma-separated (default: all, pre first).
+        #[arg(long, value_delimiter = ',', value_name = "STATES")]
+        states: Option<Vec<String>>,
+        /// Leave out the history frames even where the job recorded them.
+        #[arg(long)]
+        no_history: bool,
+    },
     /// Time the engine on a dense, settled heap and print one JSON line of figures.
     Bench {
         /// Number of movable polygons.
@@ -150,6 +171,13 @@ enum Command {
         #[arg(long)]
         no_cache: bool,
     },
+}
+
+/// Formats of `study export`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum ExportFormat {
+    /// VTK XML PolyData (.vtp) and ParaView collections (.pvd).
+    Vtk,
 }
 
 fn main() -> ExitCode {
@@ -279,6 +307,17 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
         Command::Analyze { target, output, box_size, from } => {
             analyze(&target, output, box_size, from)
         }
+        Command::Export {
+            target,
+            format: ExportFormat::Vtk,
+            output,
+            study_output,
+            states,
+            no_history,
+        } => {
+            let opts = sandpile::export::ExportOptions { states, no_history };
+            export(&target, output.as_deref(), study_output.as_deref(), &opts)
+        }
         Command::Bench { particles, steps, threads, seed, cache_dir, no_cache } => {
             let cache_dir = if no_cache {
                 None
@@ -366,4 +405,36 @@ fn analyze(
     let done = results.iter().filter(|(_, r)| matches!(r, study::JobAnalysis::Done(_))).count();
     println!("analysed {done} of {} jobs, {failed} failed", results.len());
     Ok(u8::from(failed > 0))
+}
+
+fn export(
+    target: &Path,
+    output: Option<&Path>,
+    study_output: Option<&Path>,
+    opts: &sandpile::export::ExportOptions,
+) -> anyhow::Result<u8> {
+    use sandpile::export::{export_job_dir, export_study, JobExport, EXPORT_DIR};
+    if target.is_dir() {
+        let out = output.map_or_else(|| target.join(EXPORT_DIR), Path::to_owned);
+        let summary = export_job_dir(target, &out, opts)?;
+        println!("{}", summary.describe());
+        return Ok(0);
+    }
+    if !target.exists() {
+        anyhow::bail!(
+            "{}: no such job directory or manifest (expected runs/<study>/jobs/<id> or a \
+             study manifest .json)",
+            target.display()
+        );
+    }
+    let plan = Plan::load(target, study_output)?;
+    let results = export_study(&plan, output, opts, |id, result| match result {
+        JobExport::Done(s) => eprintln!("{id} exported: {}", s.describe()),
+        JobExport::Skipped(why) => eprintln!("{id} skipped: {why}"),
+        JobExport::Failed(e) => eprintln!("{id} FAILED: {e}"),
+    });
+    let done = results.iter().filter(|(_, r)| matches!(r, JobExport::Done(_))).count();
+    let failed = results.iter().filter(|(_, r)| matches!(r, JobExport::Failed(_))).count();
+    println!("exported {done} of {} jobs, {failed} failed", results.len());
+    Ok(u8::from(failed > 0 || done == 0))
 }

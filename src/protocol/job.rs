@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
 
+use super::frames::{Frame, FramePosition};
 use super::pour::{attempt_insertion, attempt_interval, default_floor_width, PourState};
 use super::repose::{angle_of_repose, AngleOfRepose};
 use super::JobSpec;
@@ -28,9 +29,31 @@ const REMOVE_EVERY: u64 = 1000;
 /// Steps between progress reports.
 const REPORT_EVERY: u64 = 5000;
 
-/// Receives each recorded state as soon as it is complete.
+/// Receives each recorded state as soon as it is complete, and the history frames when the
+/// job records them (`output.frames_every`; see [`super::frames`]).
 pub trait StateSink {
     fn record(&mut self, state: &RecordedState) -> anyhow::Result<()>;
+
+    /// Called once before the job (re)starts at `from` when it records frames: frames stored
+    /// at or after `from` are to be dropped (they will be taken again).
+    fn frames_begin(&mut self, _from: FramePosition) -> anyhow::Result<()> {
+        Ok(())
+    }
+
+    /// A history frame.
+    fn frame(&mut self, _frame: &Frame<'_>) -> anyhow::Result<()> {
+        Ok(())
+    }
+
+    /// Makes the frames received so far durable; called before every checkpoint is written.
+    fn frames_flush(&mut self) -> anyhow::Result<()> {
+        Ok(())
+    }
+
+    /// The job is over: no frame follows.
+    fn frames_finish(&mut self) -> anyhow::Result<()> {
+        Ok(())
+    }
 }
 
 /// A recorded state with what the job measured on it.
@@ -331,7 +354,11 @@ impl Runner<'_> {
         self.sim.state_view().particles.fixed.iter().filter(|f| !**f).count()
     }
 
-    fn checkpoint(&mut self, ctl: &JobControl<'_>) -> Result<(), JobError> {
+    fn checkpoint(&mut self, ctl: &mut JobControl<'_>) -> Result<(), JobError> {
+        // Frames before the checkpoint's position must be durable before the checkpoint is.
+        if self.frame_steps().is_some() {
+            ctl.sink.frames_flush()?;
+        }
         let Some(store) = ctl.checkpoints else { return Ok(()) };
         let payload = Checkpoint {
             version: CHECKPOINT_VERSION,
@@ -404,6 +431,9 @@ impl Runner<'_> {
         let rest_limit_steps = (spec.rest.max_time / dt).round() as u64;
         let ramp_steps = ((spec.relaxation.ramp_time / dt).round() as u64).max(1);
         let mut last_checkpoint = Instant::now();
+        if self.frame_steps().is_some() {
+            ctl.sink.frames_begin(self.frame_position())?;
+        }
         self.checkpoint(ctl)?;
         loop {
             let step = self.sim.state_view().steps;
@@ -539,12 +569,35 @@ impl Runner<'_> {
                 }
                 Stage::Done => {
                     self.report(ctl, Phase::Done, None);
+                    if self.frame_steps().is_some() {
+                        ctl.sink.frames_finish()?;
+                    }
                     if let Some(store) = ctl.checkpoints {
                         store.clear().map_err(anyhow::Error::from)?;
                     }
                     return Ok(());
                 }
             };
+            if let Some(every) = self.frame_steps() {
+                let position = self.frame_position();
+                let since = match self.stage {
+                    Stage::Relaxing { since_step, .. } => since_step,
+                    _ => 0,
+                };
+                if (step - since) % every == 0 {
+                    let st = self.sim.state_view();
+                    let state = target.map_or("pre", |t| spec.relaxation.targets[t].name.as_str());
+                    ctl.sink.frame(&Frame {
+                        position,
+                        state,
+                        phase,
+                        time: st.time,
+                        gravity: st.gravity,
+                        particles: &st.particles,
+                        gear_dt: st.gear_dt,
+                    })?;
+                }
+            }
             if step % REPORT_EVERY == 0 {
                 self.report(ctl, phase, target);
             }
@@ -552,6 +605,22 @@ impl Runner<'_> {
                 self.sim.remove_below(removal_level);
             }
             self.sim.step()?;
+        }
+    }
+
+    /// Steps between history frames, if the job records them.
+    fn frame_steps(&self) -> Option<u64> {
+        let every = self.spec.output.frames_every?;
+        Some(((every / self.spec.integrator.dt).round() as u64).max(1))
+    }
+
+    /// Where the job is, as a frame position (see [`super::frames`]).
+    fn frame_position(&self) -> FramePosition {
+        let step = self.sim.state_view().steps;
+        match self.stage {
+            Stage::Pouring(_) | Stage::Settling { .. } => FramePosition { segment: 0, step },
+            Stage::Relaxing { target, .. } => FramePosition { segment: target as u32 + 1, step },
+            Stage::Done => FramePosition::END,
         }
     }
 

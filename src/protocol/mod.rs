@@ -5,11 +5,13 @@
 //! whatever the thread count and however often it was interrupted and resumed from a
 //! checkpoint.
 
+mod frames;
 mod job;
 pub mod params;
 mod pour;
 mod repose;
 
+pub use frames::{Frame, FramePosition};
 pub use job::{
     check_time_step, run_job, JobControl, JobError, JobOutput, Phase, Progress, RecordedState,
     StateSink,
@@ -20,7 +22,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::model::params::{IntegratorParams, Material, ShapeParams, STANDARD_GRAVITY};
-use params::{PourParams, ProtocolKind, RelaxationParams, RestParams};
+use params::{OutputParams, PourParams, ProtocolKind, RelaxationParams, RestParams};
 
 /// Everything that defines one job (one replica of one group), fully resolved.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -40,6 +42,9 @@ pub struct JobSpec {
     pub pour: PourParams,
     pub rest: RestParams,
     pub relaxation: RelaxationParams,
+    /// Extra outputs (history frames); absent from the JSON when all off.
+    #[serde(default, skip_serializing_if = "OutputParams::is_default")]
+    pub output: OutputParams,
 }
 
 impl Default for JobSpec {
@@ -55,6 +60,7 @@ impl Default for JobSpec {
             pour: PourParams::default(),
             rest: RestParams::default(),
             relaxation: RelaxationParams::default(),
+            output: OutputParams::default(),
         }
     }
 }

@@ -117,3 +117,26 @@ impl Default for RelaxationParams {
         }
     }
 }
+
+/// What a job writes besides its states (the `output` section of a manifest's `defaults` or
+/// of a group; not the study's output directory, which is the manifest's top-level `output`).
+///
+/// Left at its default (everything off), the section is absent from the job's parameters as
+/// they are hashed and stored, so job ids of manifests without it do not change.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputParams {
+    /// Simulated seconds between the light history frames (positions, orientations and
+    /// velocities of every particle, no contacts) recorded during pouring, settling, ramping
+    /// and relaxation into `frames.parquet`; rounded to a whole number of time steps (at least
+    /// one). `null` (the default): no frames.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frames_every: Option<f64>,
+}
+
+impl OutputParams {
+    /// True when nothing is switched on (the section is then left out of the job's JSON).
+    pub fn is_default(&self) -> bool {
+        *self == OutputParams::default()
+    }
+}

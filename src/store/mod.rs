@@ -26,6 +26,7 @@
 
 pub mod atomic;
 pub mod checkpoint;
+pub mod frames;
 pub mod schema;
 pub mod state;
 pub mod table;
@@ -34,6 +35,7 @@ use std::path::PathBuf;
 
 pub use atomic::{remove_stale_temporaries, write_atomic, write_atomic_with, TempFile};
 pub use checkpoint::{CheckpointDefect, CheckpointStore, LoadedCheckpoint, Which};
+pub use frames::{FrameRecorder, FRAMES_FILE, FRAME_PARTS_DIR};
 pub use schema::{contacts_schema, particles_schema, SCHEMA_VERSION};
 pub use state::{
     read_state, write_state, write_state_with_columns, ExtraColumn, StateMeta, CONTACTS_FILE,

@@ -12,9 +12,12 @@ use super::ledger::{Attempt, JobRecord, JobStatus, ProgressRecord, StageSeconds,
 use super::lock::JobLock;
 use super::plan::PlannedJob;
 use super::provenance::{host_name, now_rfc3339, CodeVersion};
-use crate::protocol::{run_job, JobControl, JobError, Progress, RecordedState, StateSink};
+use crate::protocol::{
+    run_job, Frame, FramePosition, JobControl, JobError, Progress, RecordedState, StateSink,
+};
 use crate::store::{
-    remove_stale_temporaries, write_state_with_columns, CheckpointStore, ExtraColumn, StateMeta,
+    remove_stale_temporaries, write_state_with_columns, CheckpointStore, ExtraColumn,
+    FrameRecorder, StateMeta,
 };
 
 /// Wall time between writes of `job.json` for progress alone.
@@ -130,6 +133,8 @@ struct DirSink<'a> {
     record: &'a RefCell<JobRecord>,
     output_seconds: &'a Cell<f64>,
     events: &'a dyn Fn(JobEvent),
+    /// History frames, once the job has begun recording them.
+    frames: Option<FrameRecorder>,
 }
 
 impl StateSink for DirSink<'_> {
@@ -172,6 +177,48 @@ impl StateSink for DirSink<'_> {
         }
         self.output_seconds.set(self.output_seconds.get() + clock.elapsed().as_secs_f64());
         (self.events)(JobEvent::Recorded { name: state.name.clone(), time: state.snapshot.time });
+        Ok(())
+    }
+
+    fn frames_begin(&mut self, from: FramePosition) -> anyhow::Result<()> {
+        let mut meta = std::collections::BTreeMap::new();
+        meta.insert(keys::JOB_ID.to_owned(), self.job.id.clone());
+        meta.insert(keys::SEED.to_owned(), self.job.spec.seed.to_string());
+        meta.insert(crate::store::schema::keys::PARAMS.to_owned(), self.spec_json.clone());
+        meta.insert(
+            crate::store::schema::keys::CODE_VERSION.to_owned(),
+            CodeVersion::current().label(),
+        );
+        let clock = Instant::now();
+        self.frames = Some(FrameRecorder::begin(self.dir, from, meta)?);
+        self.output_seconds.set(self.output_seconds.get() + clock.elapsed().as_secs_f64());
+        Ok(())
+    }
+
+    fn frame(&mut self, frame: &Frame<'_>) -> anyhow::Result<()> {
+        let clock = Instant::now();
+        if let Some(frames) = &mut self.frames {
+            frames.push(frame)?;
+        }
+        self.output_seconds.set(self.output_seconds.get() + clock.elapsed().as_secs_f64());
+        Ok(())
+    }
+
+    fn frames_flush(&mut self) -> anyhow::Result<()> {
+        let clock = Instant::now();
+        if let Some(frames) = &mut self.frames {
+            frames.flush()?;
+        }
+        self.output_seconds.set(self.output_seconds.get() + clock.elapsed().as_secs_f64());
+        Ok(())
+    }
+
+    fn frames_finish(&mut self) -> anyhow::Result<()> {
+        let clock = Instant::now();
+        if let Some(frames) = &mut self.frames {
+            frames.finish()?;
+        }
+        self.output_seconds.set(self.output_seconds.get() + clock.elapsed().as_secs_f64());
         Ok(())
     }
 }
@@ -272,6 +319,7 @@ fn run_locked(
         record: &record,
         output_seconds: &output_seconds,
         events,
+        frames: None,
     };
     let mut progress = |p: &Progress| {
         let mut r = record.borrow_mut();

@@ -9,7 +9,7 @@
 //!
 //! `defaults` holds the study-wide parameters (every field optional; what is left out takes the
 //! paper's value). A group may override `particles` and `gravity`, and any field of the
-//! sections `material`, `shapes`, `integrator`, `pour`, `rest` and `relaxation`: a field given
+//! sections `material`, `shapes`, `integrator`, `pour`, `rest`, `relaxation` and `output`: a field given
 //! in the group's section replaces the same field of the default section, fields it does not
 //! name keep the default section's value. The replacement is per field, not deep: a group's
 //! `relaxation.targets` replaces the whole list. `analysis` is study-wide only.
@@ -24,7 +24,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::analysis::AnalysisParams;
 use crate::model::params::{IntegratorParams, Material, ShapeParams};
-use crate::protocol::params::{PourParams, ProtocolKind, RelaxationParams, RestParams};
+use crate::protocol::params::{
+    OutputParams, PourParams, ProtocolKind, RelaxationParams, RestParams,
+};
 use crate::protocol::JobSpec;
 
 /// A group's override of one parameter section: the fields it names, as written. Its schema is
@@ -68,6 +70,10 @@ pub struct Defaults {
     pub relaxation: RelaxationParams,
     /// Settings of the analysis run at the end of every job (study-wide only).
     pub analysis: AnalysisParams,
+    /// What jobs write besides their states: `frames_every` (s) records history frames.
+    /// (The study's output directory is the top-level `output`.)
+    #[serde(skip_serializing_if = "OutputParams::is_default")]
+    pub output: OutputParams,
 }
 
 impl Default for Defaults {
@@ -83,6 +89,7 @@ impl Default for Defaults {
             rest: spec.rest,
             relaxation: spec.relaxation,
             analysis: AnalysisParams::default(),
+            output: spec.output,
         }
     }
 }
@@ -128,6 +135,10 @@ pub struct Group {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schemars(with = "Option<RelaxationParams>")]
     pub relaxation: Option<SectionOverride>,
+    /// Fields replacing those of `defaults.output`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(with = "Option<OutputParams>")]
+    pub output: Option<SectionOverride>,
 }
 
 /// The overridable sections, by name (as in JSON).
@@ -139,6 +150,7 @@ pub enum Section {
     Pour,
     Rest,
     Relaxation,
+    Output,
 }
 
 impl Section {
@@ -151,6 +163,7 @@ impl Section {
             Section::Pour => "pour",
             Section::Rest => "rest",
             Section::Relaxation => "relaxation",
+            Section::Output => "output",
         }
     }
 }
@@ -165,6 +178,7 @@ impl Group {
             Section::Pour => self.pour.as_ref(),
             Section::Rest => self.rest.as_ref(),
             Section::Relaxation => self.relaxation.as_ref(),
+            Section::Output => self.output.as_ref(),
         }
     }
 }

@@ -314,6 +314,7 @@ fn resolve_group(
         &path(Section::Relaxation),
         problems,
     );
+    let output = merge_section(&d.output, group.output.as_ref(), &path(Section::Output), problems);
     let spec = JobSpec {
         protocol: group.protocol,
         particles: group.particles.unwrap_or(d.particles),
@@ -325,6 +326,7 @@ fn resolve_group(
         pour: pour?,
         rest: rest?,
         relaxation: relaxation?,
+        output: output?,
     };
     check_spec(&spec, &Origin { index, group }, problems);
     (problems.0.len() == before).then_some(spec)
@@ -553,6 +555,15 @@ fn check_spec(spec: &JobSpec, origin: &Origin<'_>, problems: &mut Problems) {
         "a ramp time > 0 s",
         x.ramp_time,
     );
+    if let Some(every) = spec.output.frames_every {
+        expect(
+            problems,
+            p(Output, "frames_every"),
+            positive(every),
+            "a frame interval > 0 s (or null for no frames)",
+            every,
+        );
+    }
     let targets = p(Relaxation, "targets");
     if x.targets.is_empty() {
         problems.at(&*targets, "expected at least one relaxation target, found an empty list");
