@@ -9,6 +9,15 @@ echo "== toolchain"
 rustup component add rustfmt clippy >/dev/null 2>&1 || true
 cargo --version
 
+echo "== Python packages for the output checks (polars, pandas, pyarrow, vtk), first so that a"
+echo "   failed install costs seconds, not the build"
+venv=target/ci-venv
+if [ ! -x "$venv/bin/python" ]; then
+    python3 -m venv "$venv"
+fi
+"$venv/bin/python" -m pip install --quiet --disable-pip-version-check polars pandas pyarrow vtk
+"$venv/bin/python" -c 'import vtk, polars; print("VTK", vtk.vtkVersion.GetVTKVersion(), "polars", polars.__version__)'
+
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 
@@ -29,11 +38,6 @@ echo "quick study: $(( $(date +%s) - start )) s wall"
 "$study" status studies/quick.json --output target/ci-quick
 
 echo "== Python check of the outputs (polars, pandas)"
-venv=target/ci-venv
-if [ ! -x "$venv/bin/python" ]; then
-    python3 -m venv "$venv"
-fi
-"$venv/bin/python" -m pip install --quiet --disable-pip-version-check polars pandas pyarrow vtk
 "$venv/bin/python" ci/check_outputs.py target/ci-quick
 
 echo "== study export --format vtk, read back with the VTK library (ci/check_vtk.py)"
