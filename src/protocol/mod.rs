@@ -6,12 +6,14 @@
 //! checkpoint.
 
 mod balance;
+mod frames;
 mod job;
 pub mod params;
 mod pour;
 mod repose;
 
 pub use balance::{balance, unbalanced_ratios, Balance, BALANCE_PERCENTILE};
+pub use frames::{Frame, FramePosition};
 pub use job::{
     check_time_step, run_job, JobControl, JobError, JobOutput, Phase, Progress, RecordedState,
     StateSink,
@@ -29,7 +31,7 @@ use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::model::params::{IntegratorParams, Material, ShapeParams, STANDARD_GRAVITY};
-use params::{PourParams, PourUntil, ProtocolKind, RelaxationParams, RestParams};
+use params::{OutputParams, PourParams, PourUntil, ProtocolKind, RelaxationParams, RestParams};
 
 /// Everything that defines one job (one replica of one group), fully resolved.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
@@ -49,6 +51,9 @@ pub struct JobSpec {
     pub pour: PourParams,
     pub rest: RestParams,
     pub relaxation: RelaxationParams,
+    /// Extra outputs (history frames); absent from the JSON when all off.
+    #[serde(default, skip_serializing_if = "OutputParams::is_default")]
+    pub output: OutputParams,
 }
 
 impl JobSpec {
@@ -84,6 +89,7 @@ impl Default for JobSpec {
             pour: PourParams::default(),
             rest: RestParams::default(),
             relaxation: RelaxationParams::default(),
+            output: OutputParams::default(),
         }
     }
 }

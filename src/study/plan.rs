@@ -315,6 +315,7 @@ fn resolve_group(
         &path(Section::Relaxation),
         problems,
     );
+    let output = merge_section(&d.output, group.output.as_ref(), &path(Section::Output), problems);
     let mut spec = JobSpec {
         protocol: group.protocol,
         particles: group.particles.unwrap_or(d.particles),
@@ -326,6 +327,7 @@ fn resolve_group(
         pour: pour?,
         rest: rest?,
         relaxation: relaxation?,
+        output: output?,
     };
     spec.resolve_protocol_defaults();
     check_spec(&spec, &Origin { index, group }, problems);
@@ -564,6 +566,15 @@ fn check_spec(spec: &JobSpec, origin: &Origin<'_>, problems: &mut Problems) {
         "a ramp time > 0 s",
         x.ramp_time,
     );
+    if let Some(every) = spec.output.frames_every {
+        expect(
+            problems,
+            p(Output, "frames_every"),
+            positive(every),
+            "a frame interval > 0 s (or null for no frames)",
+            every,
+        );
+    }
     let targets = p(Relaxation, "targets");
     if x.targets.is_empty() {
         problems.at(&*targets, "expected at least one relaxation target, found an empty list");
