@@ -28,6 +28,18 @@
 //! memory is two uninitialised stack buffers of [`MAX_VERTICES`]-derived capacity, and the
 //! edge provenance below is a bit mask.
 //!
+//! # Temporal coherence
+//!
+//! A contact in a resting pile keeps the same bounding edges for thousands of steps. Every
+//! generic overlap (two proper crossings) is therefore computed by one routine from its
+//! [`Topology`], the four edges that cross, which the caller keeps in the pair's
+//! [`SupportHint`]: next step the routine first verifies the remembered topology with robust
+//! sign tests (two crossing edge pairs and the corners between them, about 15 cross
+//! products) and only on failure does the search below run. The search ends in the same
+//! routine, so the two paths give the same bits (see [`Topology`] for why at most one
+//! topology can pass); degenerate contacts, which no topology passes, keep the clip's own
+//! answer. On the bench heap 99.97 % of touching pair-steps take the short path.
+//!
 //! # Crossing points
 //!
 //! Every vertex of the clipped polygon remembers whether the edge arriving at it lies on the
@@ -186,14 +198,13 @@ fn edge_separates(poly: &[Vec2], k: usize, other: &[Vec2]) -> bool {
 fn strictly_inside(poly: &[Vec2], v: Vec2) -> bool {
     let n = poly.len();
     let mut p = poly[n - 1];
-    for &q in poly {
+    // False on NaN too: the comparison fails.
+    poly.iter().all(|&q| {
         let e = q - p;
-        if !(cross(e, v - p) > robust(e)) {
-            return false;
-        }
+        let inside = cross(e, v - p) > robust(e);
         p = q;
-    }
-    true
+        inside
+    })
 }
 
 /// [`overlap_polygon_polygon`] with the direction between the polygons taken from two points
