@@ -14,6 +14,19 @@ pub enum ProtocolKind {
     LineSource,
 }
 
+/// When pouring stops (SPEC §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PourUntil {
+    /// Once the target number of particles is present (the point source's default).
+    TargetCount,
+    /// Once the heap is complete: over two consecutive windows of 4·W/d insertion attempts
+    /// (W the floor width) the apex rose by less than one mean diameter, less than 10 % of the
+    /// inserted particles stayed, and particles spilled off both floor edges. The count that
+    /// remains is the pile's (the line source's default).
+    CompleteHeap,
+}
+
 /// Pouring (SPEC §5).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
@@ -35,6 +48,11 @@ pub struct PourParams {
     pub removal_depth: f64,
     /// Longest simulated pouring time in s before the job fails.
     pub max_time: f64,
+    /// When pouring stops; `null` picks the protocol's default: `target_count` for the point
+    /// source, `complete_heap` for the line source (a study's plan writes the line source's
+    /// choice into the job's parameters, so its job ids say which rule made the pile).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub until: Option<PourUntil>,
 }
 
 impl Default for PourParams {
@@ -47,6 +65,7 @@ impl Default for PourParams {
             source_width: 1.0,
             removal_depth: 2.0,
             max_time: 600.0,
+            until: None,
         }
     }
 }
@@ -68,6 +87,12 @@ pub struct RestParams {
     /// rest; 1 or 2 here lets such a pile finish.
     #[serde(skip_serializing_if = "is_zero")]
     pub ignore_most_energetic: u32,
+    /// Static balance as part of the criterion (default `null`: not required): at rest also
+    /// needs the 95th percentile over movable particles of |net force|/weight (net force =
+    /// contact forces + weight; PFC's unbalanced-force ratio per particle) below this
+    /// tolerance, e.g. 0.1. The measure is reported per state in `job.json` either way.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub balance_tolerance: Option<f64>,
 }
 
 fn is_zero(n: &u32) -> bool {
@@ -81,6 +106,7 @@ impl Default for RestParams {
             hold_time: 0.05,
             max_time: 30.0,
             ignore_most_energetic: 0,
+            balance_tolerance: None,
         }
     }
 }
@@ -115,5 +141,28 @@ impl Default for RelaxationParams {
             ramp_time: 0.5,
             targets: vec![GravityTarget { name: "post".into(), factor: Some(0.9), gravity: None }],
         }
+    }
+}
+
+/// What a job writes besides its states (the `output` section of a manifest's `defaults` or
+/// of a group; not the study's output directory, which is the manifest's top-level `output`).
+///
+/// Left at its default (everything off), the section is absent from the job's parameters as
+/// they are hashed and stored, so job ids of manifests without it do not change.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputParams {
+    /// Simulated seconds between the light history frames (positions, orientations and
+    /// velocities of every particle, no contacts) recorded during pouring, settling, ramping
+    /// and relaxation into `frames.parquet`; rounded to a whole number of time steps (at least
+    /// one). `null` (the default): no frames.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frames_every: Option<f64>,
+}
+
+impl OutputParams {
+    /// True when nothing is switched on (the section is then left out of the job's JSON).
+    pub fn is_default(&self) -> bool {
+        *self == OutputParams::default()
     }
 }

@@ -12,9 +12,12 @@ use super::ledger::{Attempt, JobRecord, JobStatus, ProgressRecord, StageSeconds,
 use super::lock::JobLock;
 use super::plan::PlannedJob;
 use super::provenance::{host_name, now_rfc3339, CodeVersion};
-use crate::protocol::{run_job, JobControl, JobError, Progress, RecordedState, StateSink};
+use crate::protocol::{
+    run_job, Frame, FramePosition, JobControl, JobError, Progress, RecordedState, StateSink,
+};
 use crate::store::{
-    remove_stale_temporaries, write_state_with_columns, CheckpointStore, ExtraColumn, StateMeta,
+    remove_stale_temporaries, write_state_with_columns, CheckpointStore, ExtraColumn,
+    FrameRecorder, StateMeta,
 };
 
 /// Wall time between writes of `job.json` for progress alone.
@@ -61,6 +64,9 @@ pub enum JobOutcome {
     Done { wall_seconds: f64, resumed_from: Option<f64> },
     /// Was complete already.
     AlreadyDone,
+    /// Was complete already with other analysis settings: its stored states were analysed
+    /// again with the plan's (the simulation did not run).
+    Reanalysed { wall_seconds: f64 },
     /// Another live process holds the job.
     Busy(String),
     /// Failed (recorded in `job.json`); the reason.
@@ -84,6 +90,9 @@ impl JobOutcome {
                 format!("done in {wall_seconds:.1} s (resumed from t = {t:.4} s)")
             }
             JobOutcome::AlreadyDone => "already done".into(),
+            JobOutcome::Reanalysed { wall_seconds } => {
+                format!("re-analysed with the plan's analysis settings in {wall_seconds:.1} s")
+            }
             JobOutcome::Busy(why) => format!("skipped: {why}"),
             JobOutcome::Failed(why) => format!("FAILED: {why}"),
             JobOutcome::Cancelled { time } => {
@@ -91,6 +100,45 @@ impl JobOutcome {
             }
             JobOutcome::Aborted => "aborted (test hook)".into(),
             JobOutcome::NotStarted => "not started (interrupted)".into(),
+        }
+    }
+}
+
+/// Analyses the stored states of done job `record` again with the plan's analysis settings,
+/// under the job's lock. On failure the job is marked failed (its states stay; the next run
+/// re-simulates it, as for any failed job).
+fn reanalyse(
+    job: &PlannedJob,
+    dir: &Path,
+    mut record: JobRecord,
+    lock: JobLock,
+    events: &dyn Fn(JobEvent),
+) -> anyhow::Result<JobOutcome> {
+    events(JobEvent::Analyzing);
+    let clock = Instant::now();
+    let analysis = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        analyze_job(job, dir, &job.analysis)
+    }));
+    let wall_seconds = clock.elapsed().as_secs_f64();
+    let analysis = match analysis {
+        Ok(result) => result.map_err(|e| format!("re-analysis failed: {e:#}")),
+        Err(payload) => Err(format!("re-analysis panicked: {}", panic_message(payload.as_ref()))),
+    };
+    record.analysis_params = job.analysis.clone();
+    match analysis {
+        Ok(a) => {
+            record.analysis = Some(a);
+            record.write(dir)?;
+            drop(lock);
+            Ok(JobOutcome::Reanalysed { wall_seconds })
+        }
+        Err(reason) => {
+            record.analysis = None;
+            record.failure = Some(reason.clone());
+            record.status = JobStatus::Failed;
+            record.ended = Some(now_rfc3339());
+            record.write(dir)?;
+            Ok(JobOutcome::Failed(reason))
         }
     }
 }
@@ -130,6 +178,8 @@ struct DirSink<'a> {
     record: &'a RefCell<JobRecord>,
     output_seconds: &'a Cell<f64>,
     events: &'a dyn Fn(JobEvent),
+    /// History frames, once the job has begun recording them.
+    frames: Option<FrameRecorder>,
 }
 
 impl StateSink for DirSink<'_> {
@@ -172,6 +222,48 @@ impl StateSink for DirSink<'_> {
         }
         self.output_seconds.set(self.output_seconds.get() + clock.elapsed().as_secs_f64());
         (self.events)(JobEvent::Recorded { name: state.name.clone(), time: state.snapshot.time });
+        Ok(())
+    }
+
+    fn frames_begin(&mut self, from: FramePosition) -> anyhow::Result<()> {
+        let mut meta = std::collections::BTreeMap::new();
+        meta.insert(keys::JOB_ID.to_owned(), self.job.id.clone());
+        meta.insert(keys::SEED.to_owned(), self.job.spec.seed.to_string());
+        meta.insert(crate::store::schema::keys::PARAMS.to_owned(), self.spec_json.clone());
+        meta.insert(
+            crate::store::schema::keys::CODE_VERSION.to_owned(),
+            CodeVersion::current().label(),
+        );
+        let clock = Instant::now();
+        self.frames = Some(FrameRecorder::begin(self.dir, from, meta)?);
+        self.output_seconds.set(self.output_seconds.get() + clock.elapsed().as_secs_f64());
+        Ok(())
+    }
+
+    fn frame(&mut self, frame: &Frame<'_>) -> anyhow::Result<()> {
+        let clock = Instant::now();
+        if let Some(frames) = &mut self.frames {
+            frames.push(frame)?;
+        }
+        self.output_seconds.set(self.output_seconds.get() + clock.elapsed().as_secs_f64());
+        Ok(())
+    }
+
+    fn frames_flush(&mut self) -> anyhow::Result<()> {
+        let clock = Instant::now();
+        if let Some(frames) = &mut self.frames {
+            frames.flush()?;
+        }
+        self.output_seconds.set(self.output_seconds.get() + clock.elapsed().as_secs_f64());
+        Ok(())
+    }
+
+    fn frames_finish(&mut self) -> anyhow::Result<()> {
+        let clock = Instant::now();
+        if let Some(frames) = &mut self.frames {
+            frames.finish()?;
+        }
+        self.output_seconds.set(self.output_seconds.get() + clock.elapsed().as_secs_f64());
         Ok(())
     }
 }
@@ -217,7 +309,7 @@ fn run_locked(
     sweep_temporaries(dir, job)?;
     let previous = JobRecord::read(dir)?;
     if let Some(p) = &previous {
-        if p.spec != job.spec || p.analysis_params != job.analysis {
+        if p.spec != job.spec {
             anyhow::bail!(
                 "{} was written for other parameters than the plan's (use a new output \
                  directory, or --force to move it aside)",
@@ -225,11 +317,17 @@ fn run_locked(
             );
         }
         if p.status == JobStatus::Done {
-            return Ok(JobOutcome::AlreadyDone);
+            if p.analysis_params == job.analysis {
+                return Ok(JobOutcome::AlreadyDone);
+            }
+            let record = previous.expect("checked above");
+            return reanalyse(job, dir, record, lock, events);
         }
     }
     let reason = rerun_reason(previous.as_ref());
     let mut record = previous.unwrap_or_else(|| JobRecord::new(ctx.study, job));
+    // An unfinished job analyses its states with the plan's settings of today.
+    record.analysis_params = job.analysis.clone();
     let mut warnings = Vec::new();
     if let Some(message) = lock.recovery_message() {
         events(JobEvent::Warning(message.clone()));
@@ -272,6 +370,7 @@ fn run_locked(
         record: &record,
         output_seconds: &output_seconds,
         events,
+        frames: None,
     };
     let mut progress = |p: &Progress| {
         let mut r = record.borrow_mut();

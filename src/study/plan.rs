@@ -61,11 +61,12 @@ pub struct PlannedJob {
     pub analysis: AnalysisParams,
 }
 
-/// What the job id hashes.
+/// What the job id hashes: the simulation's parameters only. Analysis settings are not part
+/// of a job's identity, so changing them re-analyses the stored states of a done job instead
+/// of simulating it again (a paper-size pile costs days).
 #[derive(Serialize)]
 struct Identity<'a> {
     spec: &'a JobSpec,
-    analysis: &'a AnalysisParams,
 }
 
 impl PlannedJob {
@@ -76,8 +77,8 @@ impl PlannedJob {
 }
 
 /// The id of a job with these parameters.
-pub fn job_id(group: &str, replica: u32, spec: &JobSpec, analysis: &AnalysisParams) -> String {
-    let identity = serde_json::to_vec(&Identity { spec, analysis }).expect("serialises");
+pub fn job_id(group: &str, replica: u32, spec: &JobSpec) -> String {
+    let identity = serde_json::to_vec(&Identity { spec }).expect("serialises");
     let hash = blake3::hash(&identity).to_hex();
     format!("{group}-{replica:03}-{}", &hash[..8])
 }
@@ -119,7 +120,7 @@ impl Plan {
                 spec.seed = job_seed(manifest.seed, &group.name, replica);
                 let analysis = manifest.defaults.analysis.clone();
                 jobs.push(PlannedJob {
-                    id: job_id(&group.name, replica, &spec, &analysis),
+                    id: job_id(&group.name, replica, &spec),
                     group: group.name.clone(),
                     replica,
                     spec,
@@ -314,7 +315,8 @@ fn resolve_group(
         &path(Section::Relaxation),
         problems,
     );
-    let spec = JobSpec {
+    let output = merge_section(&d.output, group.output.as_ref(), &path(Section::Output), problems);
+    let mut spec = JobSpec {
         protocol: group.protocol,
         particles: group.particles.unwrap_or(d.particles),
         gravity: group.gravity.unwrap_or(d.gravity),
@@ -325,7 +327,9 @@ fn resolve_group(
         pour: pour?,
         rest: rest?,
         relaxation: relaxation?,
+        output: output?,
     };
+    spec.resolve_protocol_defaults();
     check_spec(&spec, &Origin { index, group }, problems);
     (problems.0.len() == before).then_some(spec)
 }
@@ -544,6 +548,15 @@ fn check_spec(spec: &JobSpec, origin: &Origin<'_>, problems: &mut Problems) {
     );
     expect(problems, p(Rest, "hold_time"), positive(r.hold_time), "a hold time > 0 s", r.hold_time);
     expect(problems, p(Rest, "max_time"), positive(r.max_time), "a time limit > 0 s", r.max_time);
+    if let Some(tol) = r.balance_tolerance {
+        expect(
+            problems,
+            p(Rest, "balance_tolerance"),
+            positive(tol),
+            "a balance tolerance > 0 (a fraction of the weight, e.g. 0.1) or null",
+            tol,
+        );
+    }
 
     let x = &spec.relaxation;
     expect(
@@ -553,6 +566,15 @@ fn check_spec(spec: &JobSpec, origin: &Origin<'_>, problems: &mut Problems) {
         "a ramp time > 0 s",
         x.ramp_time,
     );
+    if let Some(every) = spec.output.frames_every {
+        expect(
+            problems,
+            p(Output, "frames_every"),
+            positive(every),
+            "a frame interval > 0 s (or null for no frames)",
+            every,
+        );
+    }
     let targets = p(Relaxation, "targets");
     if x.targets.is_empty() {
         problems.at(&*targets, "expected at least one relaxation target, found an empty list");
