@@ -584,7 +584,7 @@ fn reverse_columns(path: &Path, keep: &dyn Fn(&str) -> bool) {
     let schema = b.schema();
     let kept = (0..schema.fields().len()).rev().filter(|&k| keep(schema.field(k).name()));
     let b = b.project(&kept.collect::<Vec<_>>()).unwrap();
-    write_batches_atomic(path, &b.schema(), &[b.clone()], &BTreeMap::new()).unwrap();
+    write_batches_atomic(path, &b.schema(), std::slice::from_ref(&b), &BTreeMap::new()).unwrap();
 }
 
 #[test]
