@@ -149,6 +149,8 @@ struct Scratch {
     world: Vec<Vec2>,
     /// Velocities (vx, vy, ω) at the predicted state.
     velocity: Vec<Coords>,
+    /// The old list's pairs and narrow-phase hints during a rebuild.
+    kept_hints: Vec<((u32, u32), SupportHint)>,
 }
 
 /// A running simulation: the state, the parameters and the scratch of the step.
@@ -197,6 +199,17 @@ fn gear_pieces(
     (0..n.div_ceil(chunk))
         .map(|c| (c * chunk, rows.each_mut().map(|r| r.next().expect("equal lengths"))))
         .collect()
+}
+
+/// Row `dk` of each of the six Gear slices (written out: `each_mut().map` is not always
+/// inlined, and then costs more than the predictor itself).
+#[inline(always)]
+fn row_refs<'a>(
+    rows: &'a mut [&mut [Coords]; GEAR_ORDER],
+    dk: usize,
+) -> [&'a mut Coords; GEAR_ORDER] {
+    let [r0, r1, r2, r3, r4, r5] = rows;
+    [&mut r0[dk], &mut r1[dk], &mut r2[dk], &mut r3[dk], &mut r4[dk], &mut r5[dk]]
 }
 
 /// Force and torque on row `k` (N/m, N·m/m): its touching pairs summed in pair order, the
@@ -456,7 +469,7 @@ impl Simulation {
             for (dk, vel) in velocity.iter_mut().enumerate() {
                 let k = k0 + dk;
                 if !fixed[k] {
-                    gear::predict(rows.each_mut().map(|r| &mut r[dk]));
+                    gear::predict(row_refs(&mut rows, dk));
                 }
                 let (q, v) = (rows[0][dk], rows[1][dk]);
                 *vel = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
@@ -522,18 +535,32 @@ impl Simulation {
 
     fn rebuild_neighbours(&mut self) {
         self.sync_memory();
+        // The narrow-phase hints of the pairs that stay in the list (speed only): while the
+        // memory is live the rows are those of the old list, and both lists are sorted by rows.
+        let s = &mut self.scratch;
+        s.kept_hints.clear();
+        if self.memory_live {
+            s.kept_hints.extend(s.list.pairs.iter().zip(&s.memory).map(|(&ij, m)| (ij, m.hint)));
+        }
         let p = &self.state.particles;
         let skin = self.params.integrator.verlet_skin;
-        self.scratch.list.rebuild(&p.gear[0], &p.radius, &p.fixed, skin);
+        s.list.rebuild(&p.gear[0], &p.radius, &p.fixed, skin);
         // Load the history into the new pair slots (both sequences are sorted by id pair).
-        let s = &mut self.scratch;
         let pairs = &s.list.pairs;
         let memory = &mut s.memory;
         memory.clear();
         memory.resize(pairs.len(), PairMemory::default());
         let mut c = 0;
+        let mut h = 0;
+        let kept = &s.kept_hints;
         let contacts = &self.state.contacts;
         for (slot, &(i, j)) in memory.iter_mut().zip(pairs) {
+            while h < kept.len() && kept[h].0 < (i, j) {
+                h += 1;
+            }
+            if h < kept.len() && kept[h].0 == (i, j) {
+                slot.hint = kept[h].1;
+            }
             let (i, j) = (i as usize, j as usize);
             slot.damping = self.law.normal_damping_coefficient(p.inv_mass[i], p.inv_mass[j]);
             let key = pair_key(p.id[i], p.id[j]);
@@ -672,7 +699,7 @@ impl Simulation {
                     force[1] * inv_mass[k] - g - drag * v[1],
                     force[2] * inv_inertia[k] - drag * v[2],
                 ];
-                gear::correct(rows.each_mut().map(|r| &mut r[dk]), accel, half_dt2);
+                gear::correct(row_refs(&mut rows, dk), accel, half_dt2);
             }
         });
     }

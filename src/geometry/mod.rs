@@ -21,7 +21,7 @@ pub mod shape;
 pub use contact::{contact_frame, ContactFrame};
 pub use mass::{mass_properties_polygon, MassProperties};
 pub use overlap::{
-    overlap_polygon_polygon, overlap_with_hint, Overlap, OverlapGeometry, SupportHint,
+    overlap_polygon_polygon, overlap_with_hint, Overlap, OverlapGeometry, SupportHint, Topology,
 };
 pub use shape::{
     bounding_radius, random_ellipse_polygon, random_polygon, validate_shape_params, EllipsePolygon,

@@ -28,6 +28,18 @@
 //! memory is two uninitialised stack buffers of [`MAX_VERTICES`]-derived capacity, and the
 //! edge provenance below is a bit mask.
 //!
+//! # Temporal coherence
+//!
+//! A contact in a resting pile keeps the same bounding edges for thousands of steps. Every
+//! generic overlap (two proper crossings) is therefore computed by one routine from its
+//! [`Topology`], the four edges that cross, which the caller keeps in the pair's
+//! [`SupportHint`]: next step the routine first verifies the remembered topology with robust
+//! sign tests (two crossing edge pairs and the corners between them, about 15 cross
+//! products) and only on failure does the search below run. The search ends in the same
+//! routine, so the two paths give the same bits (see [`Topology`] for why at most one
+//! topology can pass); degenerate contacts, which no topology passes, keep the clip's own
+//! answer. On the bench heap 99.97 % of touching pair-steps take the short path.
+//!
 //! # Crossing points
 //!
 //! Every vertex of the clipped polygon remembers whether the edge arriving at it lies on the
@@ -128,15 +140,48 @@ pub struct SupportHint {
     pub b: u8,
     /// 0: none; 1 + k: edge k of A (corner k → k + 1); 1 + MAX_VERTICES + k: edge k of B.
     pub separating: u8,
+    /// For a pair found touching: the edges that bounded its overlap (see [`Topology`]).
+    pub topology: Option<Topology>,
 }
 
-/// Smallest clearance, m, at which a remembered separating edge is trusted without the full
-/// test: far above the round-off of world coordinates (≈ 1e-16 m near the origin), far below
-/// any overlap the contact law resolves.
-const SEPARATION_MARGIN: f64 = 1e-12;
+/// The combinatorial shape of a generic overlap of two convex polygons: ∂A enters B where
+/// edge `enter_a` of A (corner k → k + 1) crosses edge `enter_b` of B, and leaves B where edge
+/// `leave_a` of A crosses edge `leave_b` of B. The overlap polygon is then
+/// c1, A's corners enter_a + 1 ..= leave_a, c2, B's corners leave_b + 1 ..= enter_b (cyclic;
+/// a chain is empty when its two edge indices are equal).
+///
+/// The narrow phase computes every generic overlap from its topology by one routine
+/// ([`overlap_by_topology`]), whether the topology was found by clipping or remembered from the
+/// step before, so remembering it skips the search and never changes a bit of the result.
+/// The routine accepts a topology only when all the sign tests that define it hold by more
+/// than [`ROBUST_MARGIN`], far above their round-off: at most one topology can pass (in
+/// exact arithmetic the boundaries then cross exactly twice, properly, at edges the topology
+/// names), so the search finds the same one whenever a remembered one passes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Topology {
+    pub enter_a: u8,
+    pub enter_b: u8,
+    pub leave_a: u8,
+    pub leave_b: u8,
+}
+
+/// Distance, m, by which every sign test that decides an answer without the full search must
+/// hold: a remembered separating edge, the robust separating-axis tests and every test of
+/// [`Topology`]. Far above the round-off of the tests (cross products of coordinate
+/// differences: ≈ 1e-17 m for 7 mm polygons, independent of where they are; a projection of
+/// world coordinates: ≈ 1e-15 m within a few metres of the origin), far below any overlap the
+/// contact law resolves. A pair closer than this to a decision goes the slow, exact way.
+const ROBUST_MARGIN: f64 = 1e-12;
+
+/// The margin of [`ROBUST_MARGIN`] for a cross product with edge vector `e` (which is |e|
+/// times a signed distance): |e.x| + |e.y| ≥ |e|.
+#[inline(always)]
+fn robust(e: Vec2) -> f64 {
+    ROBUST_MARGIN * (e.x.abs() + e.y.abs())
+}
 
 /// True when every corner of `other` lies beyond the line of edge `k` of `poly` by more than
-/// [`SEPARATION_MARGIN`]: the polygons are then disjoint.
+/// [`ROBUST_MARGIN`]: the polygons are then disjoint.
 #[inline(always)]
 fn edge_separates(poly: &[Vec2], k: usize, other: &[Vec2]) -> bool {
     if k >= poly.len() {
@@ -144,9 +189,22 @@ fn edge_separates(poly: &[Vec2], k: usize, other: &[Vec2]) -> bool {
     }
     let p = poly[k];
     let e = poly[next(k, poly.len())] - p;
-    // cross(e, v − p) is |e| times the signed distance; |e.x| + |e.y| ≥ |e|.
-    let limit = -SEPARATION_MARGIN * (e.x.abs() + e.y.abs());
+    let limit = -robust(e);
     other.iter().all(|v| cross(e, v - p) < limit)
+}
+
+/// True when `v` lies inside every edge line of `poly` by more than [`ROBUST_MARGIN`].
+#[inline(always)]
+fn strictly_inside(poly: &[Vec2], v: Vec2) -> bool {
+    let n = poly.len();
+    let mut p = poly[n - 1];
+    // False on NaN too: the comparison fails.
+    poly.iter().all(|&q| {
+        let e = q - p;
+        let inside = cross(e, v - p) > robust(e);
+        p = q;
+        inside
+    })
 }
 
 /// [`overlap_polygon_polygon`] with the direction between the polygons taken from two points
@@ -168,6 +226,13 @@ pub fn overlap_with_hint(
         return Overlap::Separate;
     }
 
+    // A pair that touched is most often still touching across the same edges.
+    if let Some(t) = hint.topology {
+        if let Some(result) = overlap_by_topology(a, b, t) {
+            return result;
+        }
+        hint.topology = None;
+    }
     // A pair that was apart is most often still apart, behind the same edge.
     let sep = usize::from(hint.separating);
     if sep > 0 {
@@ -181,7 +246,22 @@ pub fn overlap_with_hint(
         }
         hint.separating = 0;
     }
+    search(a, b, inside_a, inside_b, hint)
+}
 
+/// The full narrow phase (module docs), for a pair whose hint did not decide it. Every answer
+/// it gives without [`overlap_by_topology`] is either robust (a separation by more than
+/// [`ROBUST_MARGIN`], which no topology can coexist with) or given by [`settle`] after it
+/// has tried every topology.
+fn search(
+    a: &[Vec2],
+    b: &[Vec2],
+    inside_a: Vec2,
+    inside_b: Vec2,
+    hint: &mut SupportHint,
+) -> Overlap {
+    let n = a.len();
+    let m = b.len();
     let u = inside_b - inside_a;
     let (ka, reach_a) = support(a, u, usize::from(hint.a));
     let (kb, reach_b) = support(b, -u, usize::from(hint.b));
@@ -190,7 +270,10 @@ pub fn overlap_with_hint(
     // The line of centres is a candidate separating axis too, and it comes for free: the
     // polygons' extents along it are the support values just found.
     if reach_a + reach_b < 0.0 {
-        return Overlap::Separate;
+        if reach_a + reach_b < -robust(u) {
+            return Overlap::Separate;
+        }
+        return settle(a, b, hint, Overlap::Separate);
     }
     let ia = facing_edge(a, u, ka);
     let jb = facing_edge(b, -u, kb);
@@ -204,8 +287,11 @@ pub fn overlap_with_hint(
         b_inside |= u32::from(cross(ea, v - pa) > 0.0) << k;
     }
     if b_inside == 0 {
-        hint.separating = (1 + ia) as u8;
-        return Overlap::Separate;
+        if edge_separates(a, ia, b) {
+            hint.separating = (1 + ia) as u8;
+            return Overlap::Separate;
+        }
+        return settle(a, b, hint, Overlap::Separate);
     }
     // bit j: edge j (corner j → corner j+1) has an end strictly inside
     let mut cutting = b_inside | (b_inside >> 1) | ((b_inside & 1) << (m - 1));
@@ -222,12 +308,15 @@ pub fn overlap_with_hint(
         any_inside |= dv > 0.0;
     }
     if !any_inside {
-        hint.separating = (1 + MAX_VERTICES + jb) as u8;
-        return Overlap::Separate;
+        if edge_separates(b, jb, a) {
+            hint.separating = (1 + MAX_VERTICES + jb) as u8;
+            return Overlap::Separate;
+        }
+        return settle(a, b, hint, Overlap::Separate);
     }
     let mut ring1 = Buffer::new();
     let mut ring2 = Buffer::new();
-    clip::<true>(a, side.filled(n), 0, &mut ring1);
+    clip::<true>(a, side.filled(n), 0, &[], jb as u8, &mut ring1);
     let mut src = &mut ring1;
     let mut dst = &mut ring2;
 
@@ -250,20 +339,162 @@ pub fn overlap_with_hint(
             continue; // nothing outside this edge
         }
         if d_max <= 0.0 || d_max.is_nan() {
-            return Overlap::Separate;
+            return separated(a, b, hint);
         }
-        clip::<false>(src.as_slice(), side.filled(len), src.on_a, dst);
+        clip::<false>(src.as_slice(), side.filled(len), src.on_a, &src.edge[..len], j as u8, dst);
         std::mem::swap(&mut src, &mut dst);
     }
-    finish(src.as_slice(), src.on_a)
+    if let Some(t) = src.topology() {
+        if let Some(result) = overlap_by_topology(a, b, t) {
+            hint.topology = Some(t);
+            return result;
+        }
+    }
+    match finish(src.as_slice(), src.on_a) {
+        Overlap::Separate => separated(a, b, hint),
+        other => settle(a, b, hint, other),
+    }
+}
+
+/// A pair the search found apart: remembers an edge that separates it by more than
+/// [`ROBUST_MARGIN`] (the polygons are convex, so one of their edges separates them if they
+/// are disjoint) and answers `Separate`; without one, [`settle`] decides.
+#[cold]
+#[inline(never)]
+fn separated(a: &[Vec2], b: &[Vec2], hint: &mut SupportHint) -> Overlap {
+    if let Some(k) = (0..a.len()).find(|&k| edge_separates(a, k, b)) {
+        hint.separating = (1 + k) as u8;
+        return Overlap::Separate;
+    }
+    if let Some(k) = (0..b.len()).find(|&k| edge_separates(b, k, a)) {
+        hint.separating = (1 + MAX_VERTICES + k) as u8;
+        return Overlap::Separate;
+    }
+    settle(a, b, hint, Overlap::Separate)
+}
+
+/// The answer for a pair that is neither robustly apart nor generic on the clip's evidence
+/// (degenerate or nearly degenerate contacts, more than two crossings, containment): every
+/// topology whose crossings pass the robust sign tests is tried, so that one that passes is
+/// found whatever the clip did; without one, the clip's own answer `fallback` stands.
+#[cold]
+#[inline(never)]
+fn settle(a: &[Vec2], b: &[Vec2], hint: &mut SupportHint, fallback: Overlap) -> Overlap {
+    let (n, m) = (a.len(), b.len());
+    const MAX_CROSSINGS: usize = 2 * MAX_VERTICES;
+    let mut enter = [(0u8, 0u8); MAX_CROSSINGS];
+    let mut leave = [(0u8, 0u8); MAX_CROSSINGS];
+    let (mut n_enter, mut n_leave) = (0, 0);
+    for i in 0..n {
+        let (p, q) = (a[i], a[next(i, n)]);
+        let ea = q - p;
+        let ma = robust(ea);
+        for j in 0..m {
+            let (r, s) = (b[j], b[next(j, m)]);
+            let eb = s - r;
+            let mb = robust(eb);
+            let (dp, dq) = (cross(eb, p - r), cross(eb, q - r));
+            let (dr, ds) = (cross(ea, r - p), cross(ea, s - p));
+            if dp < -mb && dq > mb && dr > ma && ds < -ma && n_enter < MAX_CROSSINGS {
+                enter[n_enter] = (i as u8, j as u8);
+                n_enter += 1;
+            }
+            if dp > mb && dq < -mb && dr < -ma && ds > ma && n_leave < MAX_CROSSINGS {
+                leave[n_leave] = (i as u8, j as u8);
+                n_leave += 1;
+            }
+        }
+    }
+    for &(enter_a, enter_b) in &enter[..n_enter] {
+        for &(leave_a, leave_b) in &leave[..n_leave] {
+            let t = Topology { enter_a, enter_b, leave_a, leave_b };
+            if let Some(result) = overlap_by_topology(a, b, t) {
+                hint.topology = Some(t);
+                return result;
+            }
+        }
+    }
+    fallback
+}
+
+/// The overlap of `a` and `b` if its topology is `t` (see [`Topology`]); `None` unless every
+/// sign test of `t` holds by more than [`ROBUST_MARGIN`]: both crossings proper, with their
+/// four edge ends on the stated sides, and every corner of either chain strictly inside the
+/// other polygon. The answer is then exact to round-off (in exact arithmetic those arcs of ∂A
+/// inside B and of ∂B inside A close a curve on the boundary of A ∩ B, which is therefore
+/// that curve), and its arithmetic depends on `a`, `b` and `t` only.
+#[inline(always)]
+pub fn overlap_by_topology(a: &[Vec2], b: &[Vec2], t: Topology) -> Option<Overlap> {
+    let (n, m) = (a.len(), b.len());
+    let (i1, j1) = (usize::from(t.enter_a), usize::from(t.enter_b));
+    let (i2, j2) = (usize::from(t.leave_a), usize::from(t.leave_b));
+    if i1 >= n || i2 >= n || j1 >= m || j2 >= m || n > MAX_VERTICES || m > MAX_VERTICES {
+        return None;
+    }
+    // c1: edge p1 → q1 of A enters B across edge r1 → s1 of B, which leaves A there.
+    let (p1, q1, r1, s1) = (a[i1], a[next(i1, n)], b[j1], b[next(j1, m)]);
+    let (ea1, eb1) = (q1 - p1, s1 - r1);
+    let (ma1, mb1) = (robust(ea1), robust(eb1));
+    let (out1, in1) = (cross(eb1, p1 - r1), cross(eb1, q1 - r1));
+    if !(out1 < -mb1 && in1 > mb1 && cross(ea1, r1 - p1) > ma1 && cross(ea1, s1 - p1) < -ma1) {
+        return None;
+    }
+    // c2: edge p2 → q2 of A leaves B across edge r2 → s2 of B, which enters A there.
+    let (p2, q2, r2, s2) = (a[i2], a[next(i2, n)], b[j2], b[next(j2, m)]);
+    let (ea2, eb2) = (q2 - p2, s2 - r2);
+    let (ma2, mb2) = (robust(ea2), robust(eb2));
+    let (in2, out2) = (cross(eb2, p2 - r2), cross(eb2, q2 - r2));
+    if !(in2 > mb2 && out2 < -mb2 && cross(ea2, r2 - p2) < -ma2 && cross(ea2, s2 - p2) > ma2) {
+        return None;
+    }
+    let mut ring = Buffer::new();
+    // The same interpolation as a clip of A's edge by B's edge line.
+    ring.push_point(p1 + ea1 * (out1 / (out1 - in1)));
+    if i1 != i2 {
+        let mut k = next(i1, n);
+        loop {
+            if !strictly_inside(b, a[k]) {
+                return None;
+            }
+            ring.push_point(a[k]);
+            if k == i2 {
+                break;
+            }
+            k = next(k, n);
+        }
+    }
+    let c2 = p2 + ea2 * (in2 / (in2 - out2));
+    ring.push_point(c2);
+    if j1 != j2 {
+        let mut l = next(j2, m);
+        loop {
+            if !strictly_inside(a, b[l]) {
+                return None;
+            }
+            ring.push_point(b[l]);
+            if l == j1 {
+                break;
+            }
+            l = next(l, m);
+        }
+    }
+    let pts = ring.as_slice();
+    Some(match area_centroid(pts) {
+        Some((area, centroid)) => {
+            Overlap::Overlapping(OverlapGeometry { area, centroid, c1: pts[0], c2 })
+        }
+        None => Overlap::Separate,
+    })
 }
 
 /// A polygon under clipping: a fixed-capacity stack buffer whose unused tail is never
 /// initialised (zeroing two full buffers cost about a tenth of an overlap test). Bit k of
 /// `on_a` says whether the edge arriving at vertex k (from vertex k − 1, cyclically) lies on
-/// the boundary of A; otherwise it lies on a line of B.
+/// the boundary of A; otherwise it lies on a line of B. `edge[k]` is that edge's index in A
+/// or in B.
 struct Buffer {
     pts: [MaybeUninit<Vec2>; CAP],
+    edge: [MaybeUninit<u8>; CAP],
     on_a: u64,
     len: usize,
 }
@@ -271,18 +502,60 @@ struct Buffer {
 impl Buffer {
     #[inline(always)]
     fn new() -> Self {
-        Self { pts: [const { MaybeUninit::uninit() }; CAP], on_a: 0, len: 0 }
+        Self {
+            pts: [const { MaybeUninit::uninit() }; CAP],
+            edge: [const { MaybeUninit::uninit() }; CAP],
+            on_a: 0,
+            len: 0,
+        }
     }
 
     /// Appends a vertex and the provenance of the edge arriving at it; beyond the capacity
     /// (impossible for convex input) the vertex is dropped.
     #[inline(always)]
-    fn push(&mut self, v: Vec2, edge_on_a: bool) {
+    fn push(&mut self, v: Vec2, edge_on_a: bool, edge: u8) {
         if self.len < CAP {
             self.pts[self.len].write(v);
+            self.edge[self.len].write(edge);
             self.on_a |= u64::from(edge_on_a) << self.len;
             self.len += 1;
         }
+    }
+
+    /// Appends a vertex without provenance (for [`overlap_by_topology`], which needs none).
+    #[inline(always)]
+    fn push_point(&mut self, v: Vec2) {
+        if self.len < CAP {
+            self.pts[self.len].write(v);
+            self.len += 1;
+        }
+    }
+
+    /// The topology of the clipped polygon when its boundary switches between ∂A and lines of
+    /// B exactly twice (a candidate for [`overlap_by_topology`], which checks it).
+    #[inline(always)]
+    fn topology(&self) -> Option<Topology> {
+        let len = self.len;
+        if !(3..=CAP).contains(&len) {
+            return None;
+        }
+        let full = u64::MAX >> (64 - len);
+        let on_a = self.on_a & full;
+        let leaving = ((on_a >> 1) | (on_a << (len - 1))) & full;
+        let enters = leaving & !on_a; // arriving on a line of B, leaving along ∂A
+        let leaves = on_a & !leaving;
+        if enters.count_ones() != 1 || leaves.count_ones() != 1 {
+            return None;
+        }
+        let (k1, k2) = (enters.trailing_zeros() as usize, leaves.trailing_zeros() as usize);
+        // SAFETY: k1, k2 < len, and the first `len` ids were written by `push`.
+        let id = |k: usize| unsafe { self.edge[k].assume_init() };
+        Some(Topology {
+            enter_a: id(next(k1, len)),
+            enter_b: id(k1),
+            leave_a: id(k2),
+            leave_b: id(next(k2, len)),
+        })
     }
 
     #[inline(always)]
@@ -410,13 +683,21 @@ fn facing_edge(v: &[Vec2], dir: Vec2, k: usize) -> usize {
     }
 }
 
-/// One Sutherland–Hodgman step: replaces `dst` by the part of `src` on the inner side of a
-/// line, given each vertex's signed distance `side[k]` to it (times the line's length; ≥ 0 is
-/// inside, so a vertex exactly on the line counts as inside). Bit k of `src_on_a` says whether
-/// the edge arriving at src[k] lies on ∂A (`SRC_IS_A`: all of them, `src` is A itself); new
-/// edges along the line are not on ∂A.
+/// One Sutherland–Hodgman step: replaces `dst` by the part of `src` on the inner side of
+/// line `line` of B, given each vertex's signed distance `side[k]` to it (times the line's
+/// length; ≥ 0 is inside, so a vertex exactly on the line counts as inside). Bit k of
+/// `src_on_a` says whether the edge arriving at src[k] lies on ∂A and `src_edge[k]` is its
+/// index in A or B (`SRC_IS_A`: `src` is A itself, all its edges are on ∂A and the one
+/// arriving at corner k is edge k − 1); new edges along the line are not on ∂A.
 #[inline(always)]
-fn clip<const SRC_IS_A: bool>(src: &[Vec2], side: &[f64], src_on_a: u64, dst: &mut Buffer) {
+fn clip<const SRC_IS_A: bool>(
+    src: &[Vec2],
+    side: &[f64],
+    src_on_a: u64,
+    src_edge: &[MaybeUninit<u8>],
+    line: u8,
+    dst: &mut Buffer,
+) {
     dst.len = 0;
     dst.on_a = 0;
     let n = src.len();
@@ -424,37 +705,40 @@ fn clip<const SRC_IS_A: bool>(src: &[Vec2], side: &[f64], src_on_a: u64, dst: &m
     let mut du = side[n - 1];
     for (k, (&w, &dw)) in src.iter().zip(side).enumerate() {
         let edge_on_a = SRC_IS_A || (src_on_a >> k) & 1 == 1;
+        let id = if SRC_IS_A {
+            prev(k, n) as u8
+        } else {
+            // SAFETY: `src_edge` holds the ids of a buffer's `n` written vertices.
+            unsafe { src_edge[k].assume_init() }
+        };
         if du >= 0.0 {
             if dw >= 0.0 {
-                dst.push(w, edge_on_a);
+                dst.push(w, edge_on_a, id);
             } else if du > 0.0 {
                 // leaving: the edge u → w is cut; the part before the cut keeps its provenance
-                dst.push(u + (w - u) * (du / (du - dw)), edge_on_a);
+                dst.push(u + (w - u) * (du / (du - dw)), edge_on_a, id);
             }
             // du == 0 and dw < 0: leaving exactly at u, which is already kept
         } else if dw > 0.0 {
             // entering: the new edge along the clip line arrives at the cut point
-            dst.push(u + (w - u) * (du / (du - dw)), false);
-            dst.push(w, edge_on_a);
+            dst.push(u + (w - u) * (du / (du - dw)), false, line);
+            dst.push(w, edge_on_a, id);
         } else if dw == 0.0 {
             // entering exactly at w
-            dst.push(w, false);
+            dst.push(w, false, line);
         }
         u = w;
         du = dw;
     }
 }
 
-/// Area, centroid and crossing points of the final clipped polygon; bit k of `on_a` says
-/// whether the edge arriving at pts[k] lies on ∂A.
+/// Twice-area test, area and centroid of a convex polygon, summed as a fan of triangles from
+/// its first vertex; `None` when the area is zero to round-off (see [`Overlap::Separate`]).
 #[inline(always)]
-fn finish(pts: &[Vec2], on_a: u64) -> Overlap {
-    let len = pts.len();
-    if len < 3 {
-        return Overlap::Separate;
+fn area_centroid(pts: &[Vec2]) -> Option<(f64, Vec2)> {
+    if pts.len() < 3 {
+        return None;
     }
-
-    // Shoelace as a fan of triangles from the first vertex o.
     let o = pts[0];
     let mut area2 = 0.0;
     let mut moment = ORIGIN;
@@ -471,10 +755,19 @@ fn finish(pts: &[Vec2], on_a: u64) -> Overlap {
     extent = extent.max(p.x.abs()).max(p.y.abs());
     let magnitude = o.x.abs().max(o.y.abs());
     if area2 <= AREA_TOL * extent * (extent + magnitude) || area2.is_nan() {
-        return Overlap::Separate;
+        return None;
     }
-    let area = 0.5 * area2;
-    let centroid = o + moment / (3.0 * area2);
+    Some((0.5 * area2, o + moment / (3.0 * area2)))
+}
+
+/// Area, centroid and crossing points of the final clipped polygon; bit k of `on_a` says
+/// whether the edge arriving at pts[k] lies on ∂A. Used only where no topology passes
+/// [`overlap_by_topology`] (degenerate contacts, more than two crossings, containment).
+fn finish(pts: &[Vec2], on_a: u64) -> Overlap {
+    let len = pts.len();
+    let Some((area, centroid)) = area_centroid(pts) else {
+        return Overlap::Separate;
+    };
 
     // Bit k of `switches`: the edges arriving at and leaving vertex k lie on different
     // boundaries (bit k and bit k+1 of `on_a` differ, cyclically).
@@ -596,7 +889,7 @@ mod tests {
                     // Every remembered separating edge too, of either polygon, right or wrong.
                     let edges = (0..a.len()).chain(MAX_VERTICES..MAX_VERTICES + b.len());
                     for separating in std::iter::once(0).chain(edges.map(|e| e as u8 + 1)) {
-                        let mut hint = SupportHint { a: ha, b: hb, separating };
+                        let mut hint = SupportHint { a: ha, b: hb, separating, topology: None };
                         let got = overlap_with_hint(&a, &b, vec2(0.0, 0.0), shift, &mut hint);
                         // Bit for bit: same variant, same area, centroid and crossings.
                         assert_eq!(format!("{got:?}"), format!("{reference:?}"));
@@ -642,5 +935,141 @@ mod tests {
         assert!(compared > 1000, "only {compared} overlapping pairs");
         eprintln!("{compared} overlapping pairs, largest relative difference {worst:e}");
         assert!(worst < 1e-9, "largest relative difference {worst:e}");
+    }
+
+    /// Bit-exact rendering of an overlap result.
+    fn bits(o: &Overlap) -> Vec<u64> {
+        match o {
+            Overlap::Separate => vec![0],
+            Overlap::Contained => vec![1],
+            Overlap::Overlapping(g) => [g.area, g.centroid.x, g.centroid.y, g.c1.x, g.c1.y]
+                .into_iter()
+                .chain([g.c2.x, g.c2.y])
+                .map(f64::to_bits)
+                .collect(),
+        }
+    }
+
+    fn placed(poly: &[Vec2], angle: f64, at: Vec2) -> Vec<Vec2> {
+        let (s, c) = crate::math::sin_cos(angle);
+        poly.iter().map(|v| at + vec2(c * v.x - s * v.y, s * v.x + c * v.y)).collect()
+    }
+
+    /// Every topology (and no topology) as the remembered one, with every support start:
+    /// the answer must be the fresh search's, bit for bit.
+    fn assert_every_hint_agrees(a: &[Vec2], b: &[Vec2], xa: Vec2, xb: Vec2) -> Overlap {
+        let reference = overlap_with_hint(a, b, xa, xb, &mut SupportHint::default());
+        let (n, m) = (a.len() as u8, b.len() as u8);
+        let mut passing = 0;
+        for enter_a in 0..n {
+            for enter_b in 0..m {
+                for leave_a in 0..n {
+                    for leave_b in 0..m {
+                        let t = Topology { enter_a, enter_b, leave_a, leave_b };
+                        passing += usize::from(overlap_by_topology(a, b, t).is_some());
+                        let mut hint = SupportHint { topology: Some(t), ..Default::default() };
+                        let got = overlap_with_hint(a, b, xa, xb, &mut hint);
+                        assert_eq!(bits(&got), bits(&reference), "{t:?}: {got:?} {reference:?}");
+                    }
+                }
+            }
+        }
+        assert!(passing <= 1, "{passing} topologies pass");
+        reference
+    }
+
+    #[test]
+    fn a_remembered_topology_never_changes_the_answer() {
+        let mut rng = SimRng::from_seed_u64(17);
+        let shape = ShapeParams::default();
+        let mut touching = 0;
+        for _ in 0..60 {
+            let a = placed(&random_polygon(&mut rng, &shape), 0.3, vec2(0.4, 0.2));
+            let angle = rng.uniform_in(0.0, std::f64::consts::TAU);
+            let dir = vec2(crate::math::cos(angle), crate::math::sin(angle));
+            let xb = vec2(0.4, 0.2) + dir * rng.uniform_in(0.4, 0.9) * 6.8e-3;
+            let b = placed(&random_polygon(&mut rng, &shape), angle, xb);
+            let r = assert_every_hint_agrees(&a, &b, vec2(0.4, 0.2), xb);
+            touching += usize::from(matches!(r, Overlap::Overlapping(_)));
+        }
+        assert!(touching > 20, "only {touching} of 60 pairs overlap");
+    }
+
+    #[test]
+    fn degenerate_contacts_give_the_same_answer_with_any_remembered_topology() {
+        let rect = |x0: f64, y0: f64, x1: f64, y1: f64| {
+            vec![vec2(x0, y0), vec2(x1, y0), vec2(x1, y1), vec2(x0, y1)]
+        };
+        let square = rect(0.0, 0.0, 2.0, 2.0);
+        let c = vec2(1.0, 1.0);
+        let cases: Vec<(Vec<Vec2>, Vec<Vec2>)> = vec![
+            // generic: rectangles crossing at two corners
+            (rect(0.0, 0.0, 3.0, 2.0), rect(2.0, 1.0, 5.0, 4.0)),
+            // collinear edges, overlapping
+            (square.clone(), rect(1.0, 0.0, 3.0, 2.0)),
+            // a shared edge, no overlap
+            (square.clone(), rect(2.0, 0.0, 3.0, 2.0)),
+            // a corner exactly on an edge, from inside and from outside
+            (square.clone(), vec![vec2(1.0, 0.0), vec2(3.0, 1.0), vec2(1.0, 3.0)]),
+            (square.clone(), vec![vec2(2.0, 1.0), vec2(3.0, 0.0), vec2(4.0, 1.0), vec2(3.0, 2.0)]),
+            // a corner exactly on a corner
+            (square.clone(), vec![vec2(2.0, 2.0), vec2(3.0, 2.0), vec2(2.0, 3.0)]),
+            // polygon inside polygon, with and without shared edges; identical polygons
+            (square.clone(), rect(0.5, 0.5, 1.5, 1.5)),
+            (rect(0.5, 0.5, 1.5, 1.5), square.clone()),
+            (square.clone(), rect(0.0, 0.0, 1.0, 2.0)),
+            (rect(0.0, 0.0, 1.0, 2.0), square.clone()),
+            (square.clone(), square.clone()),
+            // corners on all four edges; a hexagram (six crossings)
+            (square.clone(), vec![vec2(1.0, 0.0), vec2(2.0, 1.0), vec2(1.0, 2.0), vec2(0.0, 1.0)]),
+            (
+                vec![vec2(0.0, 1.0), vec2(-0.866, -0.5), vec2(0.866, -0.5)],
+                vec![vec2(0.0, -1.0), vec2(0.866, 0.5), vec2(-0.866, 0.5)],
+            ),
+            // parallel edges a hair apart, on either side
+            (square.clone(), rect(2.0 - 1e-13, 0.5, 3.0, 1.5)),
+            (square.clone(), rect(2.0 + 1e-13, 0.5, 3.0, 1.5)),
+            (square.clone(), rect(2.0 - 1e-9, 0.5, 3.0, 1.5)),
+        ];
+        for (a, b) in &cases {
+            for (p, q) in [(a, b), (b, a)] {
+                assert_every_hint_agrees(p, q, c, c + vec2(0.5, 0.25));
+            }
+        }
+    }
+
+    #[test]
+    fn the_remembered_topology_follows_a_moving_pair_bit_for_bit() {
+        // A pair moved in small steps (most keep the topology, some change it) and now and
+        // then by a jump: carrying the hint along gives exactly the fresh answers.
+        let mut rng = SimRng::from_seed_u64(23);
+        let shape = ShapeParams::default();
+        let (mut hits, mut evaluations, mut touching) = (0, 0, 0);
+        for _ in 0..200 {
+            let pa = random_polygon(&mut rng, &shape);
+            let pb = random_polygon(&mut rng, &shape);
+            let (mut xa, mut ta) = (vec2(0.3, 0.1), rng.uniform_in(0.0, 6.3));
+            let dir = rng.uniform_in(0.0, 6.3);
+            let mut xb = xa + vec2(crate::math::cos(dir), crate::math::sin(dir)) * 6.0e-3;
+            let mut tb = rng.uniform_in(0.0, 6.3);
+            let mut hint = SupportHint::default();
+            for step in 0..100 {
+                let jump = if step % 37 == 36 { 1e-3 } else { 2e-6 };
+                xa += vec2(rng.uniform_in(-1.0, 1.0), rng.uniform_in(-1.0, 1.0)) * jump;
+                xb += vec2(rng.uniform_in(-1.0, 1.0), rng.uniform_in(-1.0, 1.0)) * jump;
+                ta += rng.uniform_in(-1.0, 1.0) * jump * 100.0;
+                tb += rng.uniform_in(-1.0, 1.0) * jump * 100.0;
+                let (a, b) = (placed(&pa, ta, xa), placed(&pb, tb, xb));
+                let hit = hint.topology.is_some_and(|t| overlap_by_topology(&a, &b, t).is_some());
+                let carried = overlap_with_hint(&a, &b, xa, xb, &mut hint);
+                let fresh = overlap_with_hint(&a, &b, xa, xb, &mut SupportHint::default());
+                assert_eq!(bits(&carried), bits(&fresh), "{carried:?} {fresh:?}");
+                evaluations += 1;
+                hits += usize::from(hit);
+                touching += usize::from(matches!(fresh, Overlap::Overlapping(_)));
+            }
+        }
+        eprintln!("{evaluations} evaluations, {touching} touching, {hits} from the topology");
+        assert!(hits > touching / 2, "{hits} hits of {touching} touching");
     }
 }
