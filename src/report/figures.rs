@@ -22,8 +22,8 @@ use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::colour::{ColourMap, ColourScale};
-use super::reduce::{fields_path, read_fields, FieldRow};
 use super::summary::{Eligibility, GroupSummary, ReduceSummary};
+use super::tables::{fields_path, read_fields, FieldRow};
 use super::{create_dir, Component, FieldMethod, JobRecord, ReportError, Result, FIGURES_DIR};
 use crate::analysis::particle_stress;
 use crate::store::{read_state, write_atomic};

@@ -10,11 +10,10 @@
 //!   → write_report  <output>/report.md              (reads the summary; names the figures)
 //! ```
 //!
-//! [`run`] does all three; [`run_plan`] does them for a planned study, building the job list
-//! from the jobs' `job.json` ([`job_records`]). The CLI maps `study reduce` to [`reduce`] +
-//! [`write_figures`], `study report` to [`read_summary`] + [`write_report`], and calls
-//! [`run_plan`] at the end of `study run`, also when some jobs failed or are unfinished (the
-//! reduction uses the jobs that are done and reports the others).
+//! [`run`] does all three. This module knows nothing of the orchestrator: the study layer
+//! builds the job list from the jobs' `job.json` (`study::reduce::job_records`) and
+//! calls [`run`] at the end of `study run` and in `study reduce`, also when some jobs failed or
+//! are unfinished (the reduction uses the jobs that are done and reports the others).
 //!
 //! # Ensemble statistics
 //!
@@ -41,12 +40,12 @@
 pub mod colour;
 pub mod dip;
 pub mod figures;
-pub mod jobs;
 pub mod reduce;
 #[allow(clippy::module_inception)]
 pub mod report;
 pub mod rve;
 pub mod summary;
+pub mod tables;
 
 use std::path::{Path, PathBuf};
 
@@ -57,10 +56,9 @@ use crate::protocol::params::ProtocolKind;
 use crate::store::StoreError;
 
 pub use figures::{figure_plan, write_figures, Figure, FigureKind};
-pub use jobs::job_records;
-pub use reduce::{read_fields, reduce, FieldRow, FIELDS_FILE, PROFILES_FILE, REDUCED_DIR};
 pub use report::{write_report, REPORT_FILE};
 pub use summary::{read_summary, ReduceSummary, SUMMARY_FILE};
+pub use tables::{read_fields, FieldRow, FIELDS_FILE, PROFILES_FILE, REDUCED_DIR};
 
 /// Folder of the figures in an output directory.
 pub const FIGURES_DIR: &str = "figures";
@@ -348,16 +346,38 @@ pub struct ReportOutcome {
     pub report: PathBuf,
 }
 
+/// Reduces the analysis tables of every job that is done (see the module documentation for
+/// the statistics), writes `<output>/reduced/fields.parquet`, `profiles.parquet` and
+/// `summary.json` atomically, and returns the summary: [`reduce::reduce_jobs`] makes and writes
+/// the tables, [`summary`] summarises their rows.
+///
+/// Jobs that failed, are unfinished, or whose tables are missing or unreadable are counted and
+/// named in the summary, never averaged. Errors: writing fails, or the jobs contradict each
+/// other (one group with two protocols, or replicas of one group on different RVE grids).
+pub fn reduce(output_dir: &Path, jobs: &[JobRecord]) -> Result<ReduceSummary> {
+    let reduced = reduce::reduce_jobs(output_dir, jobs)?;
+    let problems: Vec<summary::JobProblem> = reduced
+        .unreadable
+        .iter()
+        .map(|(j, reason)| summary::JobProblem { job_id: j.job_id.clone(), reason: reason.clone() })
+        .collect();
+    let rve = rve::rve_convergence(&reduced.used);
+    let summary = summary::summarise(
+        &reduced.jobs,
+        &reduced.used,
+        &problems,
+        &reduced.rows,
+        &reduced.replicas,
+        rve,
+    )?;
+    summary::write_summary(output_dir, &summary)?;
+    Ok(summary)
+}
+
 /// Reduces, draws every figure and writes the report.
 pub fn run(output_dir: &Path, jobs: &[JobRecord]) -> Result<ReportOutcome> {
     let summary = reduce(output_dir, jobs)?;
     let figures = write_figures(output_dir, jobs, &summary)?;
     let report = write_report(output_dir, &summary)?;
     Ok(ReportOutcome { summary, figures, report })
-}
-
-/// [`run`] on a planned study's output directory, with the jobs' `job.json` records: the call
-/// at the end of `study run` and of `study reduce`.
-pub fn run_plan(plan: &crate::study::Plan) -> Result<ReportOutcome> {
-    run(&plan.output, &job_records(plan))
 }

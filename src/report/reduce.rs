@@ -1,55 +1,18 @@
-//! The reducer: ensemble means over the replicas of each group, written as
-//! `<output>/reduced/fields.parquet` (every box) and `profiles.parquet` (the bottom row), plus
-//! the summary (see [`super::summary`]).
-//!
-//! # `fields.parquet`
-//!
-//! One row per (group, method, from_state, to_state, component, iy, ix), in that order (groups
-//! by name; methods stress, cambou, cundall, liao, derivative; states by name; components in
-//! the order of [`Component`]):
-//!
-//! | column | type | meaning |
-//! |---|---|---|
-//! | `group` | utf8 | manifest group |
-//! | `from_state` | utf8 | stress: the state; strain: the state the increment starts from |
-//! | `to_state` | utf8, **nullable** | strain: the end state; stress: null |
-//! | `method` | utf8 | `stress`, `cambou`, `cundall`, `liao`, `derivative` |
-//! | `component` | utf8 | `uxx`, `uyy`, `uxy`, `rotation` (strain); `sxx`, `syy`, `sxy`, `syx`, `solid_fraction` (stress) |
-//! | `ix`, `iy` | int32 | RVE box column (0 on the pile axis) and row (0 on the floor) |
-//! | `x`, `y` | float64, m | box centre |
-//! | `x0`, `y0`, `x1`, `y1` | float64, m | box bounds |
-//! | `mean` | float64 | mean over the replicas with a finite value (units of the component) |
-//! | `sem` | float64 | standard error sd/√n, NaN when n < 2 |
-//! | `n` | uint32 | replicas contributing (≥ 1) |
-//!
-//! # `profiles.parquet`
-//!
-//! The rows of `fields.parquet` with iy = 0 and component in `uxx`, `uyy`, `uxy`, `sxx`,
-//! `syy`, `sxy` (the paper's Figs. 6 and 7), with the columns `group`, `from_state`,
-//! `to_state`, `method`, `component`, `ix`, `x`, `mean`, `sem`, `n`, same order.
+//! The reducer: ensemble means over the replicas of each group, from the jobs' analysis tables
+//! (read by column name), written as `<output>/reduced/fields.parquet` (every box) and
+//! `profiles.parquet` (the bottom row), whose layout [`super::tables`] documents; the summary
+//! is made from its rows by [`super::summary`] ([`super::reduce()`] chains them).
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::path::Path;
 
-use arrow::array::{
-    ArrayRef, AsArray, Float64Array, Int32Array, RecordBatch, StringArray, UInt32Array,
-};
-use arrow::datatypes::{DataType, Field, Float64Type, Int32Type, Schema, SchemaRef};
+use arrow::array::RecordBatch;
+use arrow::datatypes::{DataType, Field, Schema};
 
-use super::summary::{self, JobProblem};
-use super::{create_dir, Component, FieldMethod, JobRecord, ReduceSummary, ReportError, Result};
-use crate::store::schema::field;
-use crate::store::{read_table, read_table_checked, write_batches_atomic};
-
-/// Folder of the reduced tables in an output directory.
-pub const REDUCED_DIR: &str = "reduced";
-/// File name of the per-box ensemble table.
-pub const FIELDS_FILE: &str = "fields.parquet";
-/// File name of the bottom-row ensemble table.
-pub const PROFILES_FILE: &str = "profiles.parquet";
-/// Version of the layout of the reduced tables and the summary.
-pub const REDUCED_FORMAT: u32 = 1;
+use super::tables::{malformed, mean_sem, write_reduced, FieldRow, ProfileKey, ReplicaProfiles};
+use super::{Component, FieldMethod, JobRecord, ReportError, Result};
+use crate::store::read_table_checked;
+use crate::store::table::{read_f64, read_i32, read_strings};
 
 /// Where a job keeps its analysis tables, relative to the job directory.
 const ANALYSIS_DIR: &str = "analysis";
@@ -58,29 +21,6 @@ const STRAIN_FILE: &str = "strain.parquet";
 
 /// Relative tolerance (in box sides) on box bounds that must agree between replicas.
 const BOUNDS_TOLERANCE: f64 = 1e-9;
-
-/// One row of `fields.parquet`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FieldRow {
-    pub group: String,
-    pub method: FieldMethod,
-    pub from_state: String,
-    pub to_state: Option<String>,
-    pub component: Component,
-    pub ix: i32,
-    pub iy: i32,
-    /// Box centre and bounds in m.
-    pub x: f64,
-    pub y: f64,
-    pub x0: f64,
-    pub y0: f64,
-    pub x1: f64,
-    pub y1: f64,
-    /// Ensemble mean, standard error (NaN for n < 2) and replica count.
-    pub mean: f64,
-    pub sem: f64,
-    pub n: u32,
-}
 
 /// Sort key of a reduced row (the table order).
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
@@ -131,31 +71,24 @@ struct JobTables {
     strains: Vec<StrainRow>,
 }
 
-/// Mean, standard error and count of the finite values in `values` (summed in order):
-/// sd with n − 1 in the denominator, sem = sd/√n, NaN for n < 2; mean NaN for n = 0.
-pub fn mean_sem(values: &[f64]) -> (f64, f64, u32) {
-    let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
-    let n = finite.len();
-    if n == 0 {
-        return (f64::NAN, f64::NAN, 0);
-    }
-    let mean = finite.iter().sum::<f64>() / n as f64;
-    if n < 2 {
-        return (mean, f64::NAN, 1);
-    }
-    let ss: f64 = finite.iter().map(|v| (v - mean) * (v - mean)).sum();
-    let sd = (ss / (n - 1) as f64).sqrt();
-    (mean, sd / (n as f64).sqrt(), n as u32)
+/// What [`reduce_jobs`] made, for the summary.
+pub struct Reduced<'a> {
+    /// Every job, sorted by (group, replica, job id).
+    pub jobs: Vec<&'a JobRecord>,
+    /// The done jobs whose tables were read and averaged, in the same order.
+    pub used: Vec<&'a JobRecord>,
+    /// The done jobs whose tables could not be read, with the reason.
+    pub unreadable: Vec<(&'a JobRecord, String)>,
+    /// The rows of `fields.parquet`, in table order.
+    pub rows: Vec<FieldRow>,
+    /// Per-replica bottom-row profiles (the dip tests').
+    pub replicas: ReplicaProfiles,
 }
 
-/// Reduces the analysis tables of every job that is done (see the module documentation of
-/// [`super`] for the statistics), writes `<output>/reduced/fields.parquet`,
-/// `profiles.parquet` and `summary.json` atomically, and returns the summary.
-///
-/// Jobs that failed, are unfinished, or whose tables are missing or unreadable are counted and
-/// named in the summary, never averaged. Errors: writing fails, or the jobs contradict each
-/// other (one group with two protocols, or replicas of one group on different RVE grids).
-pub fn reduce(output_dir: &Path, jobs: &[JobRecord]) -> Result<ReduceSummary> {
+/// Reduces the analysis tables of every job that is done and writes `fields.parquet` and
+/// `profiles.parquet` ([`super::reduce()`] adds the summary). Errors: writing
+/// fails, a job is listed twice, or replicas of one group use different RVE grids.
+pub fn reduce_jobs<'a>(output_dir: &Path, jobs: &'a [JobRecord]) -> Result<Reduced<'a>> {
     let mut jobs: Vec<&JobRecord> = jobs.iter().collect();
     jobs.sort_by(|a, b| (&a.group, a.replica, &a.job_id).cmp(&(&b.group, b.replica, &b.job_id)));
     if let Some(w) = jobs.windows(2).find(|w| w[0].job_id == w[1].job_id) {
@@ -163,7 +96,7 @@ pub fn reduce(output_dir: &Path, jobs: &[JobRecord]) -> Result<ReduceSummary> {
     }
 
     let mut fields: BTreeMap<Key, Acc> = BTreeMap::new();
-    let mut replicas = summary::ReplicaProfiles::new();
+    let mut replicas = ReplicaProfiles::new();
     let mut used: Vec<&JobRecord> = Vec::new();
     let mut unreadable: Vec<(&JobRecord, String)> = Vec::new();
     for job in jobs.iter().copied().filter(|j| j.done) {
@@ -181,38 +114,9 @@ pub fn reduce(output_dir: &Path, jobs: &[JobRecord]) -> Result<ReduceSummary> {
     rows.extend(derived_rows(&rows));
     rows.sort_by(|a, b| row_key(a).cmp(&row_key(b)));
 
-    let reduced = output_dir.join(REDUCED_DIR);
-    create_dir(&reduced)?;
     let used_ids: Vec<&str> = used.iter().map(|j| j.job_id.as_str()).collect();
-    let metadata = table_metadata(&used_ids);
-    let (schema, batch) = fields_batch(&rows)?;
-    write_batches_atomic(&reduced.join(FIELDS_FILE), &schema, &[batch], &metadata("fields"))?;
-    let profile_rows: Vec<&FieldRow> =
-        rows.iter().filter(|r| r.iy == 0 && r.component.in_profiles()).collect();
-    let (schema, batch) = profiles_batch(&profile_rows)?;
-    write_batches_atomic(&reduced.join(PROFILES_FILE), &schema, &[batch], &metadata("profiles"))?;
-
-    let problems: Vec<JobProblem> = unreadable
-        .iter()
-        .map(|(j, reason)| JobProblem { job_id: j.job_id.clone(), reason: reason.clone() })
-        .collect();
-    let rve = super::rve::rve_convergence(&used);
-    let summary = summary::summarise(&jobs, &used, &problems, &rows, &replicas, rve)?;
-    summary::write_summary(output_dir, &summary)?;
-    Ok(summary)
-}
-
-/// Parquet key-value metadata of a reduced table.
-fn table_metadata(used_ids: &[&str]) -> impl Fn(&str) -> BTreeMap<String, String> {
-    let ids = serde_json::to_string(used_ids).expect("a list of strings serialises");
-    move |table: &str| {
-        BTreeMap::from([
-            ("sandpile.table".to_owned(), table.to_owned()),
-            ("sandpile.schema_version".to_owned(), REDUCED_FORMAT.to_string()),
-            ("sandpile.code_version".to_owned(), env!("CARGO_PKG_VERSION").to_owned()),
-            ("sandpile.jobs_used".to_owned(), ids.clone()),
-        ])
-    }
+    write_reduced(output_dir, &rows, &used_ids)?;
+    Ok(Reduced { jobs, used, unreadable, rows, replicas })
 }
 
 /// Adds one job's finite values to the accumulators.
@@ -378,8 +282,8 @@ fn derived_rows(rows: &[FieldRow]) -> Vec<FieldRow> {
 }
 
 /// Adds one job's bottom-row σ_yy (per state) and u_yy (per increment and method) profiles.
-fn bottom_profiles(out: &mut summary::ReplicaProfiles, job: &JobRecord, tables: &JobTables) {
-    let mut mine: BTreeMap<summary::ProfileKey, super::dip::Profile> = BTreeMap::new();
+fn bottom_profiles(out: &mut ReplicaProfiles, job: &JobRecord, tables: &JobTables) {
+    let mut mine: BTreeMap<ProfileKey, super::dip::Profile> = BTreeMap::new();
     for row in tables.boxes.iter().filter(|r| r.iy == 0) {
         let key = (job.group.clone(), FieldMethod::Stress, row.state.clone(), None);
         let profile = mine.entry(key).or_default();
@@ -453,6 +357,10 @@ fn plain(name: &str, data_type: DataType) -> Field {
 }
 
 const BOUND_COLUMNS: [&str; 6] = ["x0", "y0", "x1", "y1", "xc", "yc"];
+/// The stress columns of `boxes.parquet`, in the order of [`Component::STRESS`].
+const STRESS_COLUMNS: [&str; 5] = ["sxx", "syy", "sxy", "syx", "solid_fraction"];
+/// The strain columns of `strain.parquet`, in the order of [`Component::STRAIN`].
+const STRAIN_COLUMNS: [&str; 4] = ["uxx", "uyy", "uxy", "rotation"];
 
 /// The columns of `boxes.parquet` the reducer reads.
 fn boxes_expected() -> Schema {
@@ -463,7 +371,7 @@ fn boxes_expected() -> Schema {
     ];
     f.extend(BOUND_COLUMNS.iter().map(|n| plain(n, DataType::Float64)));
     f.push(plain("n_particles", DataType::UInt32));
-    for n in ["sxx", "syy", "sxy", "syx", "solid_fraction"] {
+    for n in STRESS_COLUMNS {
         f.push(plain(n, DataType::Float64));
     }
     Schema::new(f)
@@ -480,43 +388,32 @@ fn strain_expected() -> Schema {
     ];
     f.extend(BOUND_COLUMNS.iter().map(|n| plain(n, DataType::Float64)));
     f.push(plain("n_used", DataType::UInt32));
-    for n in ["uxx", "uyy", "uxy", "rotation"] {
+    for n in STRAIN_COLUMNS {
         f.push(plain(n, DataType::Float64));
     }
     f.push(plain("flag", DataType::Utf8));
     Schema::new(f)
 }
 
-fn f64_column(batch: &RecordBatch, k: usize) -> Vec<f64> {
-    batch.column(k).as_primitive::<Float64Type>().values().to_vec()
-}
-
-fn i32_column(batch: &RecordBatch, k: usize) -> Vec<i32> {
-    batch.column(k).as_primitive::<Int32Type>().values().to_vec()
-}
-
-fn str_column(batch: &RecordBatch, k: usize) -> Vec<String> {
-    batch.column(k).as_string::<i32>().iter().map(|s| s.unwrap_or_default().to_owned()).collect()
-}
-
-/// Bounds columns start at index `first`.
-fn bounds_columns(batch: &RecordBatch, first: usize) -> Vec<Vec<f64>> {
-    (first..first + 6).map(|k| f64_column(batch, k)).collect()
-}
-
 fn bounds_at(columns: &[Vec<f64>], row: usize) -> Bounds {
     std::array::from_fn(|k| columns[k][row])
 }
 
-/// Reads `analysis/boxes.parquet` and `analysis/strain.parquet` of a job.
+/// The columns `names` of a checked batch read from `path`, in that order.
+fn f64_columns(path: &Path, batch: &RecordBatch, names: &[&str]) -> Result<Vec<Vec<f64>>> {
+    Ok(names.iter().map(|n| read_f64(path, batch, n)).collect::<Result<_, _>>()?)
+}
+
+/// Reads `analysis/boxes.parquet` and `analysis/strain.parquet` of a job, columns by name.
 fn read_job_tables(job_dir: &Path) -> Result<JobTables> {
     let dir = job_dir.join(ANALYSIS_DIR);
 
     let path = dir.join(BOXES_FILE);
     let b = read_table_checked(&path, &boxes_expected())?.batch;
-    let (state, ix, iy) = (str_column(&b, 0), i32_column(&b, 1), i32_column(&b, 2));
-    let bounds = bounds_columns(&b, 3);
-    let values: Vec<Vec<f64>> = (10..15).map(|k| f64_column(&b, k)).collect();
+    let state = read_strings(&path, &b, "state")?;
+    let (ix, iy) = (read_i32(&path, &b, "ix")?, read_i32(&path, &b, "iy")?);
+    let bounds = f64_columns(&path, &b, &BOUND_COLUMNS)?;
+    let values = f64_columns(&path, &b, &STRESS_COLUMNS)?;
     let boxes = (0..b.num_rows())
         .map(|r| BoxRow {
             state: state[r].clone(),
@@ -529,11 +426,12 @@ fn read_job_tables(job_dir: &Path) -> Result<JobTables> {
 
     let path = dir.join(STRAIN_FILE);
     let s = read_table_checked(&path, &strain_expected())?.batch;
-    let (from, to, method) = (str_column(&s, 0), str_column(&s, 1), str_column(&s, 2));
-    let (ix, iy) = (i32_column(&s, 3), i32_column(&s, 4));
-    let bounds = bounds_columns(&s, 5);
-    let values: Vec<Vec<f64>> = (12..16).map(|k| f64_column(&s, k)).collect();
-    let flag = str_column(&s, 16);
+    let strings = |name: &str| read_strings(&path, &s, name);
+    let (from, to, method) = (strings("from_state")?, strings("to_state")?, strings("method")?);
+    let (ix, iy) = (read_i32(&path, &s, "ix")?, read_i32(&path, &s, "iy")?);
+    let bounds = f64_columns(&path, &s, &BOUND_COLUMNS)?;
+    let values = f64_columns(&path, &s, &STRAIN_COLUMNS)?;
+    let flag = strings("flag")?;
     let mut strains = Vec::with_capacity(s.num_rows());
     for r in 0..s.num_rows() {
         let method = FieldMethod::parse(&method[r])
@@ -551,218 +449,4 @@ fn read_job_tables(job_dir: &Path) -> Result<JobTables> {
         });
     }
     Ok(JobTables { boxes, strains })
-}
-
-fn malformed(path: &Path, problem: impl Into<String>) -> ReportError {
-    ReportError::Malformed { path: path.to_path_buf(), problem: problem.into() }
-}
-
-// ------------------------------------------------------------------------------------------
-// Writing and reading the reduced tables
-
-/// Columns shared by both reduced tables, before the box columns.
-fn key_fields() -> Vec<Field> {
-    vec![
-        field("group", DataType::Utf8, "1", "Manifest group."),
-        field(
-            "from_state",
-            DataType::Utf8,
-            "1",
-            "Stress: the state; strain: the state the increment starts from.",
-        ),
-        field(
-            "to_state",
-            DataType::Utf8,
-            "1",
-            "Strain: the state the increment ends in; null for stress.",
-        )
-        .with_nullable(true),
-        field("method", DataType::Utf8, "1", "stress, cambou, cundall, liao or derivative."),
-        field(
-            "component",
-            DataType::Utf8,
-            "1",
-            "uxx, uyy, uxy, rotation (strain, extension positive); sxx, syy, sxy, syx (stress \
-             in N/m, compression negative), solid_fraction.",
-        ),
-    ]
-}
-
-/// Statistics columns shared by both tables.
-fn stat_fields() -> Vec<Field> {
-    vec![
-        field(
-            "mean",
-            DataType::Float64,
-            "component",
-            "Mean over the replicas with a finite value; unit of the component (1, rad or N/m).",
-        ),
-        field("sem", DataType::Float64, "component", "Standard error sd/sqrt(n); NaN if n < 2."),
-        field("n", DataType::UInt32, "1", "Replicas contributing."),
-    ]
-}
-
-fn fields_schema() -> SchemaRef {
-    let mut f = key_fields();
-    f.push(field("ix", DataType::Int32, "1", "Box column; 0 is centred on the pile axis."));
-    f.push(field("iy", DataType::Int32, "1", "Box row; 0 sits on the floor top."));
-    f.push(field("x", DataType::Float64, "m", "Box centre x (pile axis at x = 0)."));
-    f.push(field("y", DataType::Float64, "m", "Box centre y."));
-    for (n, d) in [
-        ("x0", "Box left edge."),
-        ("y0", "Box bottom edge."),
-        ("x1", "Box right edge."),
-        ("y1", "Box top edge."),
-    ] {
-        f.push(field(n, DataType::Float64, "m", d));
-    }
-    f.extend(stat_fields());
-    Arc::new(Schema::new(f))
-}
-
-fn profiles_schema() -> SchemaRef {
-    let mut f = key_fields();
-    f.push(field("ix", DataType::Int32, "1", "Box column of the bottom row; 0 on the axis."));
-    f.push(field("x", DataType::Float64, "m", "Box centre x (pile axis at x = 0)."));
-    f.extend(stat_fields());
-    Arc::new(Schema::new(f))
-}
-
-fn key_columns<'a>(rows: impl Iterator<Item = &'a FieldRow> + Clone) -> Vec<ArrayRef> {
-    let strings = |f: fn(&FieldRow) -> &str| -> ArrayRef {
-        Arc::new(StringArray::from_iter_values(rows.clone().map(f)))
-    };
-    vec![
-        strings(|r| &r.group),
-        strings(|r| &r.from_state),
-        Arc::new(rows.clone().map(|r| r.to_state.as_deref()).collect::<StringArray>()),
-        strings(|r| r.method.as_str()),
-        strings(|r| r.component.as_str()),
-    ]
-}
-
-fn stat_columns<'a>(rows: impl Iterator<Item = &'a FieldRow> + Clone) -> Vec<ArrayRef> {
-    vec![
-        Arc::new(rows.clone().map(|r| r.mean).collect::<Float64Array>()),
-        Arc::new(rows.clone().map(|r| r.sem).collect::<Float64Array>()),
-        Arc::new(rows.map(|r| r.n).collect::<UInt32Array>()),
-    ]
-}
-
-fn f64s<'a>(rows: impl Iterator<Item = &'a FieldRow>, f: fn(&FieldRow) -> f64) -> ArrayRef {
-    Arc::new(rows.map(f).collect::<Float64Array>())
-}
-
-fn batch_error(e: arrow::error::ArrowError) -> ReportError {
-    ReportError::Inconsistent(format!("building a reduced table: {e}"))
-}
-
-fn fields_batch(rows: &[FieldRow]) -> Result<(SchemaRef, RecordBatch)> {
-    let schema = fields_schema();
-    let mut c = key_columns(rows.iter());
-    c.push(Arc::new(rows.iter().map(|r| r.ix).collect::<Int32Array>()));
-    c.push(Arc::new(rows.iter().map(|r| r.iy).collect::<Int32Array>()));
-    c.push(f64s(rows.iter(), |r| r.x));
-    c.push(f64s(rows.iter(), |r| r.y));
-    c.push(f64s(rows.iter(), |r| r.x0));
-    c.push(f64s(rows.iter(), |r| r.y0));
-    c.push(f64s(rows.iter(), |r| r.x1));
-    c.push(f64s(rows.iter(), |r| r.y1));
-    c.extend(stat_columns(rows.iter()));
-    let batch = RecordBatch::try_new(schema.clone(), c).map_err(batch_error)?;
-    Ok((schema, batch))
-}
-
-fn profiles_batch(rows: &[&FieldRow]) -> Result<(SchemaRef, RecordBatch)> {
-    let schema = profiles_schema();
-    let it = rows.iter().copied();
-    let mut c = key_columns(it.clone());
-    c.push(Arc::new(it.clone().map(|r| r.ix).collect::<Int32Array>()));
-    c.push(f64s(it.clone(), |r| r.x));
-    c.extend(stat_columns(it));
-    let batch = RecordBatch::try_new(schema.clone(), c).map_err(batch_error)?;
-    Ok((schema, batch))
-}
-
-/// Reads `fields.parquet` back (e.g. `<output>/reduced/fields.parquet`), rows in file order.
-pub fn read_fields(path: &Path) -> Result<Vec<FieldRow>> {
-    let table = read_table(path)?;
-    let b = table.batch;
-    let schema = fields_schema();
-    let indices = crate::store::table::validate_schema(path, &b.schema(), &schema)?;
-    let b = b.project(&indices).map_err(|e| malformed(path, e.to_string()))?;
-    let group = str_column(&b, 0);
-    let from = str_column(&b, 1);
-    let to: Vec<Option<String>> =
-        b.column(2).as_string::<i32>().iter().map(|s| s.map(str::to_owned)).collect();
-    let (method, component) = (str_column(&b, 3), str_column(&b, 4));
-    let (ix, iy) = (i32_column(&b, 5), i32_column(&b, 6));
-    let v: Vec<Vec<f64>> = (7..13).map(|k| f64_column(&b, k)).collect();
-    let (mean, sem) = (f64_column(&b, 13), f64_column(&b, 14));
-    let n = b.column(15).as_primitive::<arrow::datatypes::UInt32Type>().values().to_vec();
-    (0..b.num_rows())
-        .map(|r| {
-            Ok(FieldRow {
-                group: group[r].clone(),
-                method: FieldMethod::parse(&method[r])
-                    .ok_or_else(|| malformed(path, format!("unknown method {:?}", method[r])))?,
-                from_state: from[r].clone(),
-                to_state: to[r].clone(),
-                component: Component::parse(&component[r]).ok_or_else(|| {
-                    malformed(path, format!("unknown component {:?}", component[r]))
-                })?,
-                ix: ix[r],
-                iy: iy[r],
-                x: v[0][r],
-                y: v[1][r],
-                x0: v[2][r],
-                y0: v[3][r],
-                x1: v[4][r],
-                y1: v[5][r],
-                mean: mean[r],
-                sem: sem[r],
-                n: n[r],
-            })
-        })
-        .collect()
-}
-
-/// `<output>/reduced/fields.parquet`.
-pub fn fields_path(output_dir: &Path) -> PathBuf {
-    output_dir.join(REDUCED_DIR).join(FIELDS_FILE)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn mean_sem_of_known_values() {
-        let (m, s, n) = mean_sem(&[1.0, 2.0, 3.0, f64::NAN, 6.0]);
-        assert_eq!(n, 4);
-        assert_eq!(m, 3.0);
-        // sd² = (4 + 1 + 0 + 9)/3 = 14/3
-        assert!((s - (14.0f64 / 3.0).sqrt() / 2.0).abs() < 1e-15);
-        let (m, s, n) = mean_sem(&[5.0]);
-        assert!(m == 5.0 && s.is_nan() && n == 1);
-        let (m, _, n) = mean_sem(&[f64::INFINITY]);
-        assert!(m.is_nan() && n == 0);
-    }
-
-    #[test]
-    fn names_round_trip() {
-        for m in [FieldMethod::Stress].into_iter().chain(FieldMethod::STRAINS) {
-            assert_eq!(FieldMethod::parse(m.as_str()), Some(m));
-        }
-        for c in Component::STRAIN.into_iter().chain(Component::STRESS) {
-            assert_eq!(Component::parse(c.as_str()), Some(c));
-        }
-        let six: Vec<_> = Component::STRAIN
-            .into_iter()
-            .chain(Component::STRESS)
-            .filter(|c| c.in_profiles())
-            .map(Component::as_str)
-            .collect();
-        assert_eq!(six, ["uxx", "uyy", "uxy", "sxx", "syy", "sxy"]);
-    }
 }

@@ -19,8 +19,8 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use super::dip::{self, DipTest, Folded, Profile};
-use super::reduce::{mean_sem, FieldRow};
 use super::summary::{agreement, Eligibility, MethodAgreement, MIN_SOLID_FRACTION};
+use super::tables::{mean_sem, FieldRow};
 use super::{Component, FieldMethod, JobRecord};
 use crate::analysis::{box_stress, strain, AnalysisParams, NamedState};
 use crate::protocol::JobSpec;

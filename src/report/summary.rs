@@ -57,7 +57,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::dip::{self, DipTest, Folded, Profile};
-use super::reduce::{mean_sem, FieldRow, REDUCED_DIR, REDUCED_FORMAT};
+use super::tables::{mean_sem, FieldRow, ProfileKey, ReplicaProfiles, REDUCED_DIR, REDUCED_FORMAT};
 use super::{Component, FieldMethod, JobRecord, ReportError, Result};
 use crate::analysis::AnalysisParams;
 use crate::protocol::params::ProtocolKind;
@@ -129,12 +129,6 @@ pub struct ReduceSummary {
     #[serde(default)]
     pub rve: Vec<super::rve::RveGroup>,
 }
-
-/// Per-replica bottom-row profiles: (group, method, from_state, to_state) → per used job in
-/// job order, (job seed, profile). Stress profiles are σ_yy (method `stress`, no to_state),
-/// strain profiles u_yy.
-pub type ProfileKey = (String, FieldMethod, String, Option<String>);
-pub type ReplicaProfiles = BTreeMap<ProfileKey, Vec<(u64, Profile)>>;
 
 /// D = R_point − R_line for one quantity (module documentation of [`super::dip`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -18,18 +18,20 @@
 //! cannot survive text, and a NaN time or gravity is a bug upstream.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 
 use arrow::array::{
-    Array, ArrayRef, AsArray, BooleanArray, Float64Array, ListArray, RecordBatch, UInt32Array,
+    ArrayRef, AsArray, BooleanArray, Float64Array, ListArray, RecordBatch, UInt32Array,
 };
 use arrow::buffer::OffsetBuffer;
-use arrow::datatypes::{Float64Type, UInt32Type};
+use arrow::datatypes::Float64Type;
 
 use super::atomic::write_atomic;
 use super::schema::{self, keys, SCHEMA_VERSION};
-use super::table::{self, encode_parquet, write_batches_atomic};
+use super::table::{
+    self, column, encode_parquet, read_f64, read_u32, type_error, write_batches_atomic,
+};
 use super::{Result, StoreError};
 use crate::model::snapshot::{ContactTable, ParticleTable, StateSnapshot};
 
@@ -479,38 +481,6 @@ fn contacts_batch(path: &Path, c: &ContactTable) -> Result<RecordBatch> {
 // ---------------------------------------------------------------------------------------------
 // Arrow → snapshot. The batches come from `read_table_checked`, so names and types are known
 // to match; the lookups still return errors rather than panic.
-
-/// A column of a checked batch by name.
-fn column<'a>(path: &Path, batch: &'a RecordBatch, name: &str) -> Result<&'a ArrayRef> {
-    batch
-        .column_by_name(name)
-        .ok_or_else(|| StoreError::MissingColumn { path: PathBuf::from(path), column: name.into() })
-}
-
-fn type_error(path: &Path, name: &str, expected: &str, array: &dyn Array) -> StoreError {
-    StoreError::ColumnType {
-        path: path.into(),
-        column: name.into(),
-        expected: expected.into(),
-        found: array.data_type().to_string(),
-    }
-}
-
-fn read_f64(path: &Path, batch: &RecordBatch, name: &str) -> Result<Vec<f64>> {
-    let array = column(path, batch, name)?;
-    let values = array
-        .as_primitive_opt::<Float64Type>()
-        .ok_or_else(|| type_error(path, name, "Float64", array.as_ref()))?;
-    Ok(values.values().to_vec())
-}
-
-fn read_u32(path: &Path, batch: &RecordBatch, name: &str) -> Result<Vec<u32>> {
-    let array = column(path, batch, name)?;
-    let values = array
-        .as_primitive_opt::<UInt32Type>()
-        .ok_or_else(|| type_error(path, name, "UInt32", array.as_ref()))?;
-    Ok(values.values().to_vec())
-}
 
 fn read_bool(path: &Path, batch: &RecordBatch, name: &str) -> Result<Vec<bool>> {
     let array = column(path, batch, name)?;

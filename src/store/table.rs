@@ -13,11 +13,11 @@
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use arrow::array::{Array, AsArray, RecordBatch};
-use arrow::datatypes::{DataType, Schema, SchemaRef};
+use arrow::array::{Array, ArrayRef, ArrowPrimitiveType, AsArray, RecordBatch};
+use arrow::datatypes::{DataType, Float64Type, Int32Type, Schema, SchemaRef, UInt32Type};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
@@ -197,6 +197,74 @@ pub fn validate_schema(path: &Path, found: &Schema, expected: &Schema) -> Result
             Ok(index)
         })
         .collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Columns by name. The batches come from `read_table_checked`, so names and types are known to
+// match; the lookups still return errors (naming the file and the column) rather than panic.
+
+/// A column of a batch read from `path`, by name.
+pub(crate) fn column<'a>(path: &Path, batch: &'a RecordBatch, name: &str) -> Result<&'a ArrayRef> {
+    batch
+        .column_by_name(name)
+        .ok_or_else(|| StoreError::MissingColumn { path: PathBuf::from(path), column: name.into() })
+}
+
+/// Column `name` of `path` is not of the `expected` type.
+pub(crate) fn type_error(path: &Path, name: &str, expected: &str, array: &dyn Array) -> StoreError {
+    StoreError::ColumnType {
+        path: path.into(),
+        column: name.into(),
+        expected: expected.into(),
+        found: array.data_type().to_string(),
+    }
+}
+
+/// The values of primitive column `name` (nulls read as the buffer holds them).
+fn read_primitive<T: ArrowPrimitiveType>(
+    path: &Path,
+    batch: &RecordBatch,
+    name: &str,
+) -> Result<Vec<T::Native>> {
+    let array = column(path, batch, name)?;
+    let values = array
+        .as_primitive_opt::<T>()
+        .ok_or_else(|| type_error(path, name, &T::DATA_TYPE.to_string(), array.as_ref()))?;
+    Ok(values.values().to_vec())
+}
+
+/// Float64 column `name`.
+pub(crate) fn read_f64(path: &Path, batch: &RecordBatch, name: &str) -> Result<Vec<f64>> {
+    read_primitive::<Float64Type>(path, batch, name)
+}
+
+/// Int32 column `name`.
+pub(crate) fn read_i32(path: &Path, batch: &RecordBatch, name: &str) -> Result<Vec<i32>> {
+    read_primitive::<Int32Type>(path, batch, name)
+}
+
+/// UInt32 column `name`.
+pub(crate) fn read_u32(path: &Path, batch: &RecordBatch, name: &str) -> Result<Vec<u32>> {
+    read_primitive::<UInt32Type>(path, batch, name)
+}
+
+/// Utf8 column `name`, nulls as `None`.
+pub(crate) fn read_opt_strings(
+    path: &Path,
+    batch: &RecordBatch,
+    name: &str,
+) -> Result<Vec<Option<String>>> {
+    let array = column(path, batch, name)?;
+    let values = array
+        .as_string_opt::<i32>()
+        .ok_or_else(|| type_error(path, name, "Utf8", array.as_ref()))?;
+    Ok(values.iter().map(|s| s.map(str::to_owned)).collect())
+}
+
+/// Utf8 column `name`, nulls as empty strings.
+pub(crate) fn read_strings(path: &Path, batch: &RecordBatch, name: &str) -> Result<Vec<String>> {
+    let values = read_opt_strings(path, batch, name)?;
+    Ok(values.into_iter().map(Option::unwrap_or_default).collect())
 }
 
 /// Structural type equality, ignoring names, nullability and metadata of nested fields.

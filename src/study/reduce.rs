@@ -1,16 +1,19 @@
 //! `study reduce`: the step after every job has run (the Slurm reducer job runs it once the
 //! whole array has ended, whatever the tasks' outcomes).
 //!
-//! For now it only checks, from the output directory, that every job of the plan recorded the
-//! outcome `done`, and lists the jobs that did not (failed, interrupted, running, or without a
-//! record at all). The study-level results (tables and figures over all jobs) are to come from
-//! [`crate::report`]: see [`reduce_results`], the single place they plug in.
+//! It checks, from the output directory, that every job of the plan recorded the outcome
+//! `done`, and lists the jobs that did not (failed, interrupted, running, or without a record at
+//! all). The study-level results (tables, figures and report over the done jobs) come from
+//! [`crate::report`], which knows nothing of plans or ledgers: [`job_records`] hands it one
+//! plain [`report::JobRecord`] per job, built from the jobs' `job.json`, and
+//! [`reduce_results`] is the single place it is called.
 
 use std::fmt;
 
 use super::ledger::{JobRecord, JobStatus};
 use super::lock::JobLock;
 use super::plan::Plan;
+use crate::report::{self, JobStateRecord, ReportOutcome};
 
 /// A job of the plan that is not done.
 #[derive(Debug, Clone, PartialEq)]
@@ -76,10 +79,66 @@ pub fn check_outcomes(plan: &Plan) -> Vec<NotDone> {
     out
 }
 
-/// The study-level reduction over the done jobs of `plan`: ensemble tables, figures and the
-/// report (`crate::report`); returns a one-line description of what it wrote.
+/// What the report needs of each planned job, in plan order: one [`report::JobRecord`] per
+/// job, from its `job.json`. A job without `job.json` is unfinished; a job whose `job.json`
+/// cannot be read counts as failed, with the reason.
+pub fn job_records(plan: &Plan) -> Vec<report::JobRecord> {
+    plan.jobs
+        .iter()
+        .map(|job| {
+            let dir = plan.job_dir(&job.id);
+            let (done, failure, states) = match JobRecord::read(&dir) {
+                Ok(Some(r)) => {
+                    let failure = match r.status {
+                        JobStatus::Failed => {
+                            Some(r.failure.clone().unwrap_or_else(|| "failed".to_owned()))
+                        }
+                        _ => None,
+                    };
+                    let states = r
+                        .states
+                        .iter()
+                        .map(|s| JobStateRecord {
+                            name: s.name.clone(),
+                            gravity: Some(s.gravity),
+                            particles: Some(s.particles as u64),
+                            left_deg: s.angle_of_repose.left_deg,
+                            right_deg: s.angle_of_repose.right_deg,
+                            mean_deg: s.angle_of_repose.mean_deg,
+                            triangle_mean_deg: s.angle_of_repose.triangle_mean_deg,
+                        })
+                        .collect();
+                    (r.status == JobStatus::Done, failure, states)
+                }
+                Ok(None) => (false, None, Vec::new()),
+                Err(e) => (false, Some(format!("job record unreadable: {e}")), Vec::new()),
+            };
+            report::JobRecord {
+                job_id: job.id.clone(),
+                group: job.group.clone(),
+                protocol: job.spec.protocol,
+                replica: job.replica,
+                dir,
+                done,
+                failure,
+                states,
+                seed: job.spec.seed,
+                analysis: Some(job.analysis.clone()),
+            }
+        })
+        .collect()
+}
+
+/// [`report::run`] on the plan's output directory with the jobs' records ([`job_records`]):
+/// the ensemble tables, figures and report.
+pub fn report_plan(plan: &Plan) -> report::Result<ReportOutcome> {
+    report::run(&plan.output, &job_records(plan))
+}
+
+/// The study-level reduction over the done jobs of `plan` ([`report_plan`]); returns a
+/// one-line description of what it wrote.
 pub fn reduce_results(plan: &Plan) -> anyhow::Result<String> {
-    let outcome = crate::report::run_plan(plan)?;
+    let outcome = report_plan(plan)?;
     Ok(format!(
         "wrote {}/reduced/ (fields, profiles, summary), {} figures and {}",
         plan.output.display(),

@@ -578,6 +578,49 @@ fn report_missing_and_failed_jobs_are_reported_not_averaged() {
     assert!(md.contains("`point-004-abcd`"));
 }
 
+/// Rewrites a Parquet table with its columns in reverse order, keeping those `keep` accepts.
+fn reverse_columns(path: &Path, keep: &dyn Fn(&str) -> bool) {
+    let b = read_table(path).unwrap().batch;
+    let schema = b.schema();
+    let kept = (0..schema.fields().len()).rev().filter(|&k| keep(schema.field(k).name()));
+    let b = b.project(&kept.collect::<Vec<_>>()).unwrap();
+    write_batches_atomic(path, &b.schema(), std::slice::from_ref(&b), &BTreeMap::new()).unwrap();
+}
+
+#[test]
+fn report_reads_columns_by_name_and_names_a_missing_one() {
+    let s = study(false);
+    let reduced = |name: &str| fs::read(s.out.join("reduced").join(name)).unwrap();
+    reduce(&s.out, &s.jobs).unwrap();
+    let before: Vec<Vec<u8>> =
+        ["fields.parquet", "profiles.parquet", "summary.json"].map(reduced).into();
+    // The jobs' tables and the reduced table with their columns in another order: same output.
+    for job in s.jobs.iter().filter(|j| j.done && j.group == "point") {
+        reverse_columns(&job.dir.join("analysis/boxes.parquet"), &|_| true);
+        reverse_columns(&job.dir.join("analysis/strain.parquet"), &|_| true);
+    }
+    reduce(&s.out, &s.jobs).unwrap();
+    let after: Vec<Vec<u8>> =
+        ["fields.parquet", "profiles.parquet", "summary.json"].map(reduced).into();
+    assert!(before == after, "reordered columns changed the reduced output");
+    let fields = s.out.join("reduced/fields.parquet");
+    let rows = read_fields(&fields).unwrap();
+    reverse_columns(&fields, &|_| true);
+    assert_eq!(read_fields(&fields).unwrap().len(), rows.len());
+    // A missing column: the job is unreadable, and the reason names the file and the column.
+    let strain = s.jobs[0].dir.join("analysis/strain.parquet");
+    reverse_columns(&strain, &|name| name != "uyy");
+    let summary = reduce(&s.out, &s.jobs).unwrap();
+    let problem = &summary.group("point").unwrap().unreadable_jobs[0];
+    assert_eq!(problem.job_id, s.jobs[0].job_id);
+    let reason = &problem.reason;
+    assert!(reason.contains(&strain.display().to_string()), "{reason}");
+    assert!(reason.contains("missing column `uyy`"), "{reason}");
+    reverse_columns(&fields, &|name| name != "mean");
+    let err = read_fields(&fields).unwrap_err().to_string();
+    assert!(err.contains(&fields.display().to_string()) && err.contains("`mean`"), "{err}");
+}
+
 #[test]
 fn report_reduce_is_deterministic_and_independent_of_job_order() {
     let s = study(false);
@@ -949,13 +992,13 @@ fn report_quick_study_end_to_end() {
     let cancel = std::sync::atomic::AtomicBool::new(false);
     run_study(&plan, &opts, &cancel).unwrap();
 
-    let jobs = report::job_records(&plan);
+    let jobs = sandpile::study::reduce::job_records(&plan);
     assert_eq!(jobs.len(), plan.jobs.len());
     // A job that failed (e.g. a pile that did not come to rest in time) is reported, not
     // averaged; the study is reduced over the others.
     let failed = jobs.iter().filter(|j| j.failure.is_some()).count();
     assert!(jobs.iter().all(|j| j.done || j.failure.is_some()), "{jobs:#?}");
-    let outcome = report::run_plan(&plan).unwrap();
+    let outcome = sandpile::study::reduce::report_plan(&plan).unwrap();
     assert_eq!(outcome.summary.jobs.used, plan.jobs.len() - failed);
     assert_eq!(outcome.summary.jobs.failed, failed);
     let groups_with_data = outcome.summary.groups.iter().filter(|g| g.jobs.used > 0).count();
