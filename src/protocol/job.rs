@@ -96,6 +96,115 @@ impl std::fmt::Display for Phase {
     }
 }
 
+/// What one phase of a job cost in one process: steps, particle-steps (movable particles
+/// advanced one step, summed over the steps) and wall time. A phase is "pouring", "settling",
+/// or "ramping <target>" / "relaxing <target>" for each relaxation target.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PhaseCost {
+    pub phase: String,
+    pub steps: u64,
+    pub particle_steps: u64,
+    /// Steps × Δt, s.
+    pub simulated_seconds: f64,
+    /// Wall time of the steps and the protocol's hooks between them (checkpoints, recorded
+    /// states), s.
+    pub wall_seconds: f64,
+}
+
+impl PhaseCost {
+    fn new(phase: String) -> Self {
+        Self { phase, steps: 0, particle_steps: 0, simulated_seconds: 0.0, wall_seconds: 0.0 }
+    }
+
+    /// Adds `other`'s figures to these (same phase).
+    pub fn add(&mut self, other: &PhaseCost) {
+        self.steps += other.steps;
+        self.particle_steps += other.particle_steps;
+        self.simulated_seconds += other.simulated_seconds;
+        self.wall_seconds += other.wall_seconds;
+    }
+}
+
+/// Sums lists of phase costs phase by phase, in the order the phases first appear.
+pub fn sum_phase_costs<'a>(lists: impl IntoIterator<Item = &'a [PhaseCost]>) -> Vec<PhaseCost> {
+    let mut total: Vec<PhaseCost> = Vec::new();
+    for c in lists.into_iter().flatten() {
+        match total.iter_mut().find(|t| t.phase == c.phase) {
+            Some(t) => t.add(c),
+            None => total.push(c.clone()),
+        }
+    }
+    total
+}
+
+/// The running tally of [`PhaseCost`]s of one process: a step is counted under the phase the
+/// protocol was in when it was taken; wall time is charged to the current phase when the phase
+/// changes and whenever the tally is read.
+#[derive(Debug)]
+struct PhaseTally {
+    costs: Vec<PhaseCost>,
+    /// (phase, target) of `costs[current]`.
+    key: Option<(Phase, Option<usize>)>,
+    current: usize,
+    since: Instant,
+    dt: f64,
+}
+
+impl PhaseTally {
+    fn new(dt: f64) -> Self {
+        Self { costs: Vec::new(), key: None, current: 0, since: Instant::now(), dt }
+    }
+
+    /// Charges the wall time since the last charge to the current phase.
+    fn charge_wall(&mut self) {
+        let now = Instant::now();
+        if let Some(c) = self.costs.get_mut(self.current) {
+            c.wall_seconds += (now - self.since).as_secs_f64();
+        }
+        self.since = now;
+    }
+
+    /// Counts one step of `movable` particles in `phase` (of relaxation target `target`, named
+    /// by `name`).
+    #[inline]
+    fn step(
+        &mut self,
+        phase: Phase,
+        target: Option<usize>,
+        movable: usize,
+        name: impl Fn() -> String,
+    ) {
+        if self.key != Some((phase, target)) {
+            self.charge_wall();
+            let label = match target {
+                Some(_) => format!("{phase} {}", name()),
+                None => phase.to_string(),
+            };
+            self.current = match self.costs.iter().position(|c| c.phase == label) {
+                Some(k) => k,
+                None => {
+                    self.costs.push(PhaseCost::new(label));
+                    self.costs.len() - 1
+                }
+            };
+            self.key = Some((phase, target));
+        }
+        let c = &mut self.costs[self.current];
+        c.steps += 1;
+        c.particle_steps += movable as u64;
+    }
+
+    /// The costs so far, wall time included up to now.
+    fn read(&mut self) -> Vec<PhaseCost> {
+        self.charge_wall();
+        let mut costs = self.costs.clone();
+        for c in &mut costs {
+            c.simulated_seconds = c.steps as f64 * self.dt;
+        }
+        costs
+    }
+}
+
 /// A progress report.
 #[derive(Debug, Clone)]
 pub struct Progress {
@@ -110,6 +219,8 @@ pub struct Progress {
     pub particles: usize,
     pub target_particles: u32,
     pub steps: u64,
+    /// What each phase has cost this process so far.
+    pub phases: Vec<PhaseCost>,
 }
 
 /// How the caller drives a job.
@@ -143,6 +254,8 @@ pub struct JobOutput {
     pub stage_times: StageTimes,
     /// Steps taken in this process.
     pub steps: u64,
+    /// Steps, particle-steps and wall time per phase in this process.
+    pub phases: Vec<PhaseCost>,
     pub wall_seconds: f64,
 }
 
@@ -251,6 +364,8 @@ pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobErro
             params,
             spec,
             spec_json,
+            tally: PhaseTally::new(spec.integrator.dt),
+            movable_cache: None,
         },
         None => {
             let state = SimState { gravity: spec.gravity, ..Default::default() };
@@ -273,6 +388,8 @@ pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobErro
                 params,
                 spec,
                 spec_json,
+                tally: PhaseTally::new(spec.integrator.dt),
+                movable_cache: None,
             }
         }
     };
@@ -296,6 +413,7 @@ pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobErro
         warnings,
         stage_times: run.retired.times,
         steps: run.retired.steps,
+        phases: run.tally.read(),
         wall_seconds: wall.elapsed().as_secs_f64(),
     })
 }
@@ -368,11 +486,29 @@ struct Runner<'s> {
     params: EngineParams,
     spec: &'s JobSpec,
     spec_json: String,
+    /// Steps, particle-steps and wall time per phase in this process.
+    tally: PhaseTally,
+    /// (particles present, movable among them) when last counted: particles come and go only
+    /// at insertions and removals, so a count is reused while the total is unchanged.
+    movable_cache: Option<(usize, usize)>,
 }
 
 impl Runner<'_> {
     fn movable(&self) -> usize {
         self.sim.state_view().particles.fixed.iter().filter(|f| !**f).count()
+    }
+
+    /// [`Runner::movable`], counted again only when the number of particles changed.
+    fn movable_now(&mut self) -> usize {
+        let present = self.sim.state_view().particles.len();
+        match self.movable_cache {
+            Some((n, movable)) if n == present => movable,
+            _ => {
+                let movable = self.movable();
+                self.movable_cache = Some((present, movable));
+                movable
+            }
+        }
     }
 
     fn checkpoint(&mut self, ctl: &mut JobControl<'_>) -> Result<(), JobError> {
@@ -423,7 +559,8 @@ impl Runner<'_> {
         Ok(())
     }
 
-    fn report(&self, ctl: &mut JobControl<'_>, phase: Phase, target: Option<usize>) {
+    fn report(&mut self, ctl: &mut JobControl<'_>, phase: Phase, target: Option<usize>) {
+        let phases = self.tally.read();
         let st = self.sim.state_view();
         (ctl.progress)(&Progress {
             phase,
@@ -433,6 +570,7 @@ impl Runner<'_> {
             particles: self.movable(),
             target_particles: self.spec.particles,
             steps: st.steps,
+            phases,
         });
     }
 
@@ -467,6 +605,10 @@ impl Runner<'_> {
             }
             if step % CHECK_EVERY == 0 {
                 if ctl.cancel.load(Ordering::Relaxed) {
+                    // A last report, so the caller has this process's costs up to here.
+                    if let Some((phase, target)) = self.tally.key {
+                        self.report(ctl, phase, target);
+                    }
                     self.checkpoint(ctl)?;
                     return Err(JobError::Cancelled { time: self.sim.state_view().time });
                 }
@@ -637,6 +779,11 @@ impl Runner<'_> {
                 }
                 self.sim.remove_below(removal_level);
             }
+            let movable = self.movable_now();
+            let targets = &spec.relaxation.targets;
+            self.tally.step(phase, target, movable, || {
+                target.map(|t| targets[t].name.clone()).unwrap_or_default()
+            });
             self.sim.step()?;
         }
     }

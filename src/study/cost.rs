@@ -195,6 +195,7 @@ mod tests {
             particles,
             target_particles: 100,
             steps: 0,
+            phases: Vec::new(),
         };
         let c = plan.cost;
         let f = |p: &Progress| plan.fraction_done(p);

@@ -347,6 +347,8 @@ fn run_locked(
         wall_seconds: None,
         steps: None,
         stage_seconds: None,
+        threads: Some(ctx.threads),
+        phases: Vec::new(),
         warnings: warnings.clone(),
     });
     record.status = JobStatus::Running;
@@ -375,6 +377,8 @@ fn run_locked(
     let mut progress = |p: &Progress| {
         let mut r = record.borrow_mut();
         r.progress = Some(ProgressRecord::of(p, wall.elapsed().as_secs_f64()));
+        let attempt = r.attempts.len() - 1;
+        r.set_attempt_phases(attempt, p.phases.clone());
         if last_save.get().elapsed() >= PROGRESS_SAVE_INTERVAL {
             let clock = Instant::now();
             // Progress is informative: a failed write is retried at the next report.
@@ -470,6 +474,7 @@ fn run_locked(
         attempt.steps = Some(out.steps);
         attempt.stage_seconds = Some(stages);
     }
+    record.set_attempt_phases(attempt_index, out.phases.clone());
     record.steps += out.steps;
     record.stage_seconds.add(&stages);
     let analysis = match analysis {

@@ -14,7 +14,9 @@ use super::plan::{Plan, PlannedJob};
 use super::provenance::{host_name, now_rfc3339, CodeVersion};
 use crate::analysis::AnalysisParams;
 use crate::engine::StageTimes;
-use crate::protocol::{AngleOfRepose, Balance, JobSpec, Progress, RecordedState};
+use crate::protocol::{
+    sum_phase_costs, AngleOfRepose, Balance, JobSpec, PhaseCost, Progress, RecordedState,
+};
 use crate::store::write_atomic;
 
 /// File name of a job's record.
@@ -256,6 +258,14 @@ pub struct Attempt {
     pub wall_seconds: Option<f64>,
     pub steps: Option<u64>,
     pub stage_seconds: Option<StageSeconds>,
+    /// Force-loop threads it ran with (absent in records written before it was kept).
+    #[serde(default)]
+    pub threads: Option<usize>,
+    /// Steps, particle-steps and wall time per phase (pouring, settling, ramping / relaxing
+    /// per target), as of its last progress save or its end; steps a killed process took after
+    /// its last checkpoint are counted again by the attempt that resumes.
+    #[serde(default)]
+    pub phases: Vec<PhaseCost>,
     pub warnings: Vec<String>,
 }
 
@@ -299,6 +309,9 @@ pub struct JobRecord {
     pub wall_seconds: f64,
     pub steps: u64,
     pub stage_seconds: StageSeconds,
+    /// The attempts' [`Attempt::phases`] summed phase by phase: what the job cost.
+    #[serde(default)]
+    pub phases: Vec<PhaseCost>,
     pub progress: Option<ProgressRecord>,
     /// Recorded states, in recording order.
     pub states: Vec<StateRecord>,
@@ -327,11 +340,18 @@ impl JobRecord {
             wall_seconds: 0.0,
             steps: 0,
             stage_seconds: StageSeconds::default(),
+            phases: Vec::new(),
             progress: None,
             states: Vec::new(),
             analysis: None,
             attempts: Vec::new(),
         }
+    }
+
+    /// Sets attempt `k`'s phase costs and the job's sums over attempts.
+    pub fn set_attempt_phases(&mut self, k: usize, phases: Vec<PhaseCost>) {
+        self.attempts[k].phases = phases;
+        self.phases = sum_phase_costs(self.attempts.iter().map(|a| a.phases.as_slice()));
     }
 
     /// Path of the record of the job in `job_dir`.

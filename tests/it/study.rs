@@ -536,6 +536,38 @@ fn study_tiny_run_writes_the_layout_and_skips_done_jobs() {
     assert_eq!(record.attempts[0].reason, "new job");
     assert!(record.stage_seconds.narrow_phase > 0.0 && record.stage_seconds.output > 0.0);
     assert!(record.stage_seconds.analysis > 0.0);
+    // What each phase cost: every step counted once, under the phase it was taken in.
+    let names: Vec<&str> = record.phases.iter().map(|c| c.phase.as_str()).collect();
+    let targets = &job.spec.relaxation.targets;
+    let mut expected = vec!["pouring".to_owned(), "settling".to_owned()];
+    for t in targets {
+        expected.push(format!("ramping {}", t.name));
+        expected.push(format!("relaxing {}", t.name));
+    }
+    assert_eq!(names, expected);
+    assert_eq!(record.phases, record.attempts[0].phases, "one attempt: the job's sums are its");
+    assert_eq!(record.attempts[0].threads, Some(1));
+    assert_eq!(record.phases.iter().map(|c| c.steps).sum::<u64>(), record.steps);
+    let present = record.states[0].particles as u64 + record.states[0].removed;
+    for c in &record.phases {
+        assert!(c.steps > 0 && c.wall_seconds > 0.0, "{c:?}");
+        assert!(c.particle_steps <= c.steps * present, "{c:?}");
+        assert!((c.simulated_seconds - c.steps as f64 * job.spec.integrator.dt).abs() < 1e-9);
+    }
+    // Settling moves every particle present (some still fall off the floor), relaxing those
+    // of the pre state; pouring fewer on average.
+    let (settling, pre) = (&record.phases[1], record.states[0].particles as u64);
+    assert!(settling.particle_steps >= settling.steps * pre, "{settling:?}");
+    for relaxing in &record.phases[2..] {
+        assert!(relaxing.particle_steps <= relaxing.steps * pre, "{relaxing:?}");
+        assert!(relaxing.particle_steps >= relaxing.steps * record.states[1].particles as u64);
+    }
+    // Pouring at a steady rate: on average about half the particles are present.
+    let pouring = &record.phases[0];
+    let mean_present = pouring.particle_steps as f64 / pouring.steps as f64;
+    assert!((0.4..0.6).contains(&(mean_present / present as f64)), "{pouring:?}, {present}");
+    let phase_wall: f64 = record.phases.iter().map(|c| c.wall_seconds).sum();
+    assert!(phase_wall <= record.wall_seconds, "{phase_wall} > {}", record.wall_seconds);
     let analysis = record.analysis.as_ref().unwrap();
     assert!(analysis.box_rows > 0 && analysis.strain_rows > 0);
     assert!(record.started.is_some() && record.ended.is_some());
@@ -762,6 +794,18 @@ fn study_cancelled_run_checkpoints_and_resumes() {
     let record = JobRecord::read(&job_dir).unwrap().unwrap();
     assert!(record.attempts[1].reason.starts_with("resumed after interruption"));
     assert!(record.attempts[0].outcome.as_deref().unwrap().starts_with("cancelled at t = "));
+    // The job's phase costs sum both attempts; the resumed one started where the first stopped.
+    let total =
+        |phases: &[sandpile::protocol::PhaseCost]| phases.iter().map(|c| c.steps).sum::<u64>();
+    let (first, second) = (total(&record.attempts[0].phases), total(&record.attempts[1].phases));
+    assert!(first > 0 && second > 0, "{first} {second}");
+    assert_eq!(total(&record.phases), first + second);
+    assert!(first + second >= reference_steps(&r), "{first} + {second} < {}", reference_steps(&r));
+}
+
+/// Steps of the reference run's job.
+fn reference_steps(r: &Reference) -> u64 {
+    JobRecord::read(&r.output.join("jobs").join(&r.plan.jobs[0].id)).unwrap().unwrap().steps
 }
 
 #[test]
