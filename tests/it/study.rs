@@ -800,7 +800,7 @@ fn study_cancelled_run_checkpoints_and_resumes() {
     let (first, second) = (total(&record.attempts[0].phases), total(&record.attempts[1].phases));
     assert!(first > 0 && second > 0, "{first} {second}");
     assert_eq!(total(&record.phases), first + second);
-    assert!(first + second >= reference_steps(&r), "{first} + {second} < {}", reference_steps(&r));
+    assert!(first + second >= reference_steps(r), "{first} + {second} < {}", reference_steps(r));
 }
 
 /// Steps of the reference run's job.
