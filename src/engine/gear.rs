@@ -14,8 +14,25 @@ pub const GEAR_ALPHA: [f64; GEAR_ORDER] =
 /// Predicts all six scaled derivatives of one particle in place.
 #[inline(always)]
 pub fn predict(r: [&mut Coords; GEAR_ORDER]) {
+    predict_flat(r.map(|c| c.as_mut_slice()));
+}
+
+/// Corrects one particle's predicted derivatives given its acceleration at the predicted
+/// state (`half_dt2` = Δt²/2).
+#[inline(always)]
+pub fn correct(r: [&mut Coords; GEAR_ORDER], accel: Coords, half_dt2: f64) {
+    correct_flat(r.map(|c| c.as_mut_slice()), &accel, half_dt2);
+}
+
+/// The predictor on any number of coordinates at once: `r[k]` holds the k-th scaled
+/// derivative of each (all slices of one length). One loop over plain numbers, so that it
+/// vectorises; the arithmetic of each number is that of [`predict`].
+#[inline(always)]
+pub fn predict_flat(r: [&mut [f64]; GEAR_ORDER]) {
     let [r0, r1, r2, r3, r4, r5] = r;
-    for c in 0..3 {
+    let n = r0.len();
+    let (r1, r2, r3, r4, r5) = (&mut r1[..n], &mut r2[..n], &mut r3[..n], &mut r4[..n], &r5[..n]);
+    for c in 0..n {
         r0[c] += r1[c] + r2[c] + r3[c] + r4[c] + r5[c];
         r1[c] += 2.0 * r2[c] + 3.0 * r3[c] + 4.0 * r4[c] + 5.0 * r5[c];
         r2[c] += 3.0 * r3[c] + 6.0 * r4[c] + 10.0 * r5[c];
@@ -24,18 +41,24 @@ pub fn predict(r: [&mut Coords; GEAR_ORDER]) {
     }
 }
 
-/// Corrects one particle's predicted derivatives given its acceleration at the predicted
-/// state (`half_dt2` = Δt²/2).
+/// The corrector on any number of coordinates at once (see [`predict_flat`]), with `accel[c]`
+/// the acceleration of coordinate c at the predicted state. A coordinate with zero
+/// acceleration and zero derivatives (a fixed particle) keeps its bits.
 #[inline(always)]
-pub fn correct(r: [&mut Coords; GEAR_ORDER], accel: Coords, half_dt2: f64) {
-    for c in 0..3 {
-        let delta = half_dt2 * accel[c] - r[2][c];
-        r[0][c] += GEAR_ALPHA[0] * delta;
-        r[1][c] += GEAR_ALPHA[1] * delta;
-        r[2][c] += delta;
-        r[3][c] += GEAR_ALPHA[3] * delta;
-        r[4][c] += GEAR_ALPHA[4] * delta;
-        r[5][c] += GEAR_ALPHA[5] * delta;
+pub fn correct_flat(r: [&mut [f64]; GEAR_ORDER], accel: &[f64], half_dt2: f64) {
+    let [r0, r1, r2, r3, r4, r5] = r;
+    let n = r0.len();
+    let (r1, r2, r3, r4, r5) =
+        (&mut r1[..n], &mut r2[..n], &mut r3[..n], &mut r4[..n], &mut r5[..n]);
+    let accel = &accel[..n];
+    for c in 0..n {
+        let delta = half_dt2 * accel[c] - r2[c];
+        r0[c] += GEAR_ALPHA[0] * delta;
+        r1[c] += GEAR_ALPHA[1] * delta;
+        r2[c] += delta;
+        r3[c] += GEAR_ALPHA[3] * delta;
+        r4[c] += GEAR_ALPHA[4] * delta;
+        r5[c] += GEAR_ALPHA[5] * delta;
     }
 }
 

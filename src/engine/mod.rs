@@ -29,7 +29,7 @@ use std::time::{Duration, Instant};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::geometry::{self, ContactFrame, Overlap, SupportHint};
+use crate::geometry::{self, Overlap, SupportHint};
 use crate::math::{vec2, Vec2};
 use crate::model::params::{IntegratorParams, Material};
 use crate::model::particles::{pair_key, ContactMemory, Coords, Particles, GEAR_ORDER};
@@ -86,17 +86,11 @@ impl StageTimes {
     }
 }
 
-/// What the narrow phase applied to a pair this step: read by the corrector's force gather,
-/// so kept small. The force fields are meaningful only when `status` is `Touching`.
-#[derive(Debug, Clone, Copy, Default)]
-struct PairLoad {
-    status: PairStatus,
-    /// Force on j, N/m (−force on i).
-    force_on_j: Vec2,
-    /// Torques about the centres of i and j, N·m/m.
-    torque_i: f64,
-    torque_j: f64,
-}
+/// What the narrow phase applied to one end of a pair this step: force (N/m) and torque about
+/// the particle's centre (N·m/m) on i (end 2·pair) or on j (end 2·pair + 1); zero unless the
+/// pair touches, so the corrector's gather adds every end without a test (adding +0.0 to a sum
+/// that starts at +0.0 never changes its bits).
+type EndLoad = Coords;
 
 /// The rest of a touching pair's outcome, only read by snapshots (contact table).
 #[derive(Debug, Clone, Copy, Default)]
@@ -137,8 +131,10 @@ struct Scratch {
     /// Per-pair history while the list is valid; `SimState::contacts` is written from it
     /// before the list changes and whenever the state is read.
     memory: Vec<PairMemory>,
-    /// Per-pair results of the last narrow phase, parallel to the neighbour list.
-    applied: Vec<PairLoad>,
+    /// Per-pair outcome of the last narrow phase, parallel to the neighbour list.
+    status: Vec<PairStatus>,
+    /// Per-end loads of the last narrow phase (2 per pair, see [`EndLoad`]).
+    end_load: Vec<EndLoad>,
     record: Vec<PairRecord>,
     /// Pair ends per particle row (CSR, rebuilt with the list): row k's entries are
     /// `ends[ends_start[k]..ends_start[k + 1]]`, each `2·pair + side` (side 1: k is j), in
@@ -201,36 +197,40 @@ fn gear_pieces(
         .collect()
 }
 
-/// Row `dk` of each of the six Gear slices (written out: `each_mut().map` is not always
-/// inlined, and then costs more than the predictor itself).
+/// Rows per block of the Gear loops: a block's six derivative arrays (and its accelerations)
+/// stay in the first-level cache between the Gear pass and the per-particle pass.
+const GEAR_BLOCK: usize = 64;
+
+/// Rows `b0..b1` of each of the six Gear slices as plain numbers (x, y, φ per row), for
+/// [`gear::predict_flat`] and [`gear::correct_flat`] (written out: `each_mut().map` is not
+/// always inlined).
 #[inline(always)]
-fn row_refs<'a>(
+fn flat_rows<'a>(
     rows: &'a mut [&mut [Coords]; GEAR_ORDER],
-    dk: usize,
-) -> [&'a mut Coords; GEAR_ORDER] {
+    b0: usize,
+    b1: usize,
+) -> [&'a mut [f64]; GEAR_ORDER] {
     let [r0, r1, r2, r3, r4, r5] = rows;
-    [&mut r0[dk], &mut r1[dk], &mut r2[dk], &mut r3[dk], &mut r4[dk], &mut r5[dk]]
+    [
+        r0[b0..b1].as_flattened_mut(),
+        r1[b0..b1].as_flattened_mut(),
+        r2[b0..b1].as_flattened_mut(),
+        r3[b0..b1].as_flattened_mut(),
+        r4[b0..b1].as_flattened_mut(),
+        r5[b0..b1].as_flattened_mut(),
+    ]
 }
 
 /// Force and torque on row `k` (N/m, N·m/m): its touching pairs summed in pair order, the
 /// same order (and so the same bits) as a serial loop over the pairs.
 #[inline]
-fn load_on(k: usize, ends_start: &[u32], ends: &[u32], applied: &[PairLoad]) -> Coords {
+fn load_on(k: usize, ends_start: &[u32], ends: &[u32], end_load: &[EndLoad]) -> Coords {
     let mut load = [0.0; 3];
     for &end in &ends[ends_start[k] as usize..ends_start[k + 1] as usize] {
-        let a = &applied[(end >> 1) as usize];
-        if a.status != PairStatus::Touching {
-            continue;
-        }
-        if end & 1 == 0 {
-            load[0] -= a.force_on_j.x;
-            load[1] -= a.force_on_j.y;
-            load[2] += a.torque_i;
-        } else {
-            load[0] += a.force_on_j.x;
-            load[1] += a.force_on_j.y;
-            load[2] += a.torque_j;
-        }
+        let l = end_load[end as usize];
+        load[0] += l[0];
+        load[1] += l[1];
+        load[2] += l[2];
     }
     load
 }
@@ -294,7 +294,7 @@ impl Simulation {
 
     /// Number of touching pairs found by the last step.
     pub fn touching_pairs(&self) -> usize {
-        self.scratch.applied.iter().filter(|a| a.status == PairStatus::Touching).count()
+        self.scratch.status.iter().filter(|&&s| s == PairStatus::Touching).count()
     }
 
     /// Number of candidate pairs in the current neighbour list.
@@ -448,7 +448,7 @@ impl Simulation {
         let chunk = self.rows_per_piece(n);
         let inv_dt = 1.0 / self.state.gear_dt;
         let p = &mut self.state.particles;
-        let (fixed, offsets, local) = (&p.fixed, &p.vertex_offsets, &p.local_vertices);
+        let (offsets, local) = (&p.vertex_offsets, &p.local_vertices);
         let s = &mut self.scratch;
         s.world.resize(local.len(), Vec2::zeros());
         s.velocity.resize(n, [0.0; 3]);
@@ -464,19 +464,22 @@ impl Simulation {
             pieces.push((k0, rows, w, v));
             (world, velocity) = (w_rest, v_rest);
         }
+        // A fixed particle is predicted too: its derivatives are zero, so it keeps its bits.
         for_each_piece(self.pool.as_deref(), pieces, |(k0, mut rows, world, velocity)| {
             let base = offsets[k0] as usize;
-            for (dk, vel) in velocity.iter_mut().enumerate() {
-                let k = k0 + dk;
-                if !fixed[k] {
-                    gear::predict(row_refs(&mut rows, dk));
-                }
-                let (q, v) = (rows[0][dk], rows[1][dk]);
-                *vel = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
-                let (sin, cos) = crate::math::sin_cos(q[2]);
-                let (a, b) = (offsets[k] as usize, offsets[k + 1] as usize);
-                for (w, l) in world[a - base..b - base].iter_mut().zip(&local[a..b]) {
-                    *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
+            let len = rows[0].len();
+            for b0 in (0..len).step_by(GEAR_BLOCK) {
+                let b1 = (b0 + GEAR_BLOCK).min(len);
+                gear::predict_flat(flat_rows(&mut rows, b0, b1));
+                for dk in b0..b1 {
+                    let k = k0 + dk;
+                    let (q, v) = (rows[0][dk], rows[1][dk]);
+                    velocity[dk] = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
+                    let (sin, cos) = crate::math::sin_cos(q[2]);
+                    let (a, b) = (offsets[k] as usize, offsets[k + 1] as usize);
+                    for (w, l) in world[a - base..b - base].iter_mut().zip(&local[a..b]) {
+                        *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
+                    }
                 }
             }
         });
@@ -529,7 +532,8 @@ impl Simulation {
         self.memory_live = false;
         self.scratch.list.invalidate();
         // The last step's contact outcomes refer to old rows: forget them.
-        self.scratch.applied.clear();
+        self.scratch.status.clear();
+        self.scratch.end_load.clear();
         self.scratch.record.clear();
     }
 
@@ -571,8 +575,10 @@ impl Simulation {
                 (slot.area, slot.spring) = (contacts[c].area, contacts[c].spring);
             }
         }
-        s.applied.clear();
-        s.applied.resize(pairs.len(), PairLoad::default());
+        s.status.clear();
+        s.status.resize(pairs.len(), PairStatus::default());
+        s.end_load.clear();
+        s.end_load.resize(2 * pairs.len(), [0.0; 3]);
         s.record.resize(pairs.len(), PairRecord::default());
         // Pair ends per row, by counting sort; filling in pair order keeps each row's ends in
         // increasing pair order.
@@ -610,7 +616,8 @@ impl Simulation {
             .pairs
             .chunks(chunk)
             .zip(s.memory.chunks_mut(chunk))
-            .zip(s.applied.chunks_mut(chunk).zip(s.record.chunks_mut(chunk)))
+            .zip(s.status.chunks_mut(chunk))
+            .zip(s.end_load.chunks_mut(2 * chunk).zip(s.record.chunks_mut(chunk)))
             .enumerate()
             .collect();
         // The minimum is the same whatever order the pieces run in.
@@ -618,36 +625,13 @@ impl Simulation {
         for_each_piece(
             self.pool.as_deref(),
             pieces,
-            |(c, ((pairs, memory), (applied, record)))| {
+            |(c, (((pairs, memory), status), (end_load, record)))| {
                 for (k, &(i, j)) in pairs.iter().enumerate() {
-                    let (mem, out) = (&mut memory[k], &mut applied[k]);
-                    match ctx.evaluate(i as usize, j as usize, mem) {
-                        PairEval::Apart => {
-                            (mem.area, mem.spring) = (0.0, 0.0);
-                            out.status = PairStatus::Apart;
-                        }
-                        PairEval::Contained => {
-                            out.status = PairStatus::Contained;
-                            first_contained.fetch_min(c * chunk + k, Ordering::Relaxed);
-                        }
-                        PairEval::Touching { area, force, frame } => {
-                            (mem.area, mem.spring) = (area, force.spring);
-                            *out = PairLoad {
-                                status: PairStatus::Touching,
-                                force_on_j: force.force_on_j,
-                                torque_i: force.torque_i,
-                                torque_j: force.torque_j,
-                            };
-                            record[k] = PairRecord {
-                                point: frame.point,
-                                normal: frame.normal,
-                                area,
-                                char_length: frame.char_length,
-                                fn_total: force.fn_total,
-                                fn_elastic: force.fn_elastic,
-                                ft: force.ft,
-                            };
-                        }
+                    let loads = &mut end_load[2 * k..2 * k + 2];
+                    status[k] =
+                        ctx.evaluate(i as usize, j as usize, &mut memory[k], loads, &mut record[k]);
+                    if status[k] == PairStatus::Contained {
+                        first_contained.fetch_min(c * chunk + k, Ordering::Relaxed);
                     }
                 }
             },
@@ -676,30 +660,38 @@ impl Simulation {
         let drag = self.params.drag_rate;
         let p = &mut self.state.particles;
         let s = &self.scratch;
-        let (applied, ends_start, ends) = (&s.applied[..], &s.ends_start[..], &s.ends[..]);
+        let (end_load, ends_start, ends) = (&s.end_load[..], &s.ends_start[..], &s.ends[..]);
         let velocity = &s.velocity;
         let (inv_mass, inv_inertia, fixed) = (&p.inv_mass, &p.inv_inertia, &p.fixed);
         let pieces = gear_pieces(&mut p.gear, chunk);
         // Elementwise per particle: any split gives the same bits.
+        // A fixed particle gets zero acceleration: with its zero derivatives it keeps its bits.
         for_each_piece(self.pool.as_deref(), pieces, |(k0, mut rows)| {
-            for dk in 0..rows[0].len() {
-                let k = k0 + dk;
-                if fixed[k] {
-                    continue;
+            let len = rows[0].len();
+            let mut accel = [[0.0; 3]; GEAR_BLOCK];
+            for b0 in (0..len).step_by(GEAR_BLOCK) {
+                let b1 = (b0 + GEAR_BLOCK).min(len);
+                for (dk, a) in (b0..b1).zip(&mut accel) {
+                    let k = k0 + dk;
+                    if fixed[k] {
+                        *a = [0.0; 3];
+                        continue;
+                    }
+                    // Before the first rebuild there are no pairs (and no ends).
+                    let force = if ends_start.len() > k + 1 {
+                        load_on(k, ends_start, ends, end_load)
+                    } else {
+                        [0.0; 3]
+                    };
+                    let v = velocity[k];
+                    *a = [
+                        force[0] * inv_mass[k] - drag * v[0],
+                        force[1] * inv_mass[k] - g - drag * v[1],
+                        force[2] * inv_inertia[k] - drag * v[2],
+                    ];
                 }
-                // Before the first rebuild there are no pairs (and no ends).
-                let force = if ends_start.len() > k + 1 {
-                    load_on(k, ends_start, ends, applied)
-                } else {
-                    [0.0; 3]
-                };
-                let v = velocity[k];
-                let accel = [
-                    force[0] * inv_mass[k] - drag * v[0],
-                    force[1] * inv_mass[k] - g - drag * v[1],
-                    force[2] * inv_inertia[k] - drag * v[2],
-                ];
-                gear::correct(row_refs(&mut rows, dk), accel, half_dt2);
+                let accel = accel[..b1 - b0].as_flattened();
+                gear::correct_flat(flat_rows(&mut rows, b0, b1), accel, half_dt2);
             }
         });
     }
@@ -759,10 +751,11 @@ impl Simulation {
         // Contacts as the last step applied them (evaluated at its predicted state).
         let mut contacts = ContactTable::default();
         let s = &self.scratch;
-        for ((&(i, j), a), o) in s.list.pairs.iter().zip(&s.applied).zip(&s.record) {
-            if a.status != PairStatus::Touching {
+        for (pair, (&(i, j), o)) in s.list.pairs.iter().zip(&s.record).enumerate() {
+            if s.status[pair] != PairStatus::Touching {
                 continue;
             }
+            let on_j = s.end_load[2 * pair + 1];
             contacts.i.push(p.id[i as usize]);
             contacts.j.push(p.id[j as usize]);
             contacts.sx.push(o.point.x);
@@ -774,8 +767,8 @@ impl Simulation {
             contacts.fn_total.push(o.fn_total);
             contacts.fn_elastic.push(o.fn_elastic);
             contacts.ft.push(o.ft);
-            contacts.fx.push(a.force_on_j.x);
-            contacts.fy.push(a.force_on_j.y);
+            contacts.fx.push(on_j[0]);
+            contacts.fy.push(on_j[1]);
             contacts.mu_eff.push(if o.fn_elastic > 0.0 { o.ft.abs() / o.fn_elastic } else { 0.0 });
         }
         StateSnapshot { time: st.time, gravity: st.gravity, particles: table, contacts }
@@ -814,8 +807,9 @@ impl Simulation {
             let class = if dx * dx + dy * dy >= reach * reach {
                 0
             } else {
-                match ctx.evaluate(i, j, &mut m.clone()) {
-                    PairEval::Touching { .. } => 2,
+                let (mut loads, mut record) = ([[0.0; 3]; 2], PairRecord::default());
+                match ctx.evaluate(i, j, &mut m.clone(), &mut loads, &mut record) {
+                    PairStatus::Touching => 2,
                     _ => 1,
                 }
             };
@@ -825,10 +819,11 @@ impl Simulation {
             if pairs.is_empty() {
                 return 0.0;
             }
+            let (mut loads, mut record) = ([[0.0; 3]; 2], PairRecord::default());
             let start = Instant::now();
             for _ in 0..repeats.max(1) {
                 for &(i, j, mut m) in pairs {
-                    std::hint::black_box(ctx.evaluate(i, j, &mut m));
+                    std::hint::black_box(ctx.evaluate(i, j, &mut m, &mut loads, &mut record));
                 }
             }
             start.elapsed().as_secs_f64() * 1e9 / (pairs.len() * repeats.max(1)) as f64
@@ -857,12 +852,6 @@ struct PairContext<'a> {
     rule: crate::model::params::ContactPointRule,
 }
 
-enum PairEval {
-    Apart,
-    Contained,
-    Touching { area: f64, force: ContactForce, frame: ContactFrame },
-}
-
 impl<'a> PairContext<'a> {
     /// The narrow phase's view of `particles` with their predicted velocities and world
     /// vertices (scratch arrays borrowed separately from the pair slots the loop writes).
@@ -886,46 +875,75 @@ impl<'a> PairContext<'a> {
         }
     }
 
-    #[inline]
-    /// Narrow phase and contact law of pair (i, j) with its slot `mem` (history read; the
-    /// support hint updated; the caller writes the new history).
-    fn evaluate(&self, i: usize, j: usize, mem: &mut PairMemory) -> PairEval {
+    /// Narrow phase and contact law of pair (i, j): reads the pair's history in `mem` and
+    /// writes its new history (and support hint) there, the loads on its two ends and, for a
+    /// touching pair, its record; returns the pair's status.
+    #[inline(always)]
+    fn evaluate(
+        &self,
+        i: usize,
+        j: usize,
+        mem: &mut PairMemory,
+        loads: &mut [EndLoad],
+        record: &mut PairRecord,
+    ) -> PairStatus {
         let (qi, qj) = (self.positions[i], self.positions[j]);
         let (dx, dy) = (qj[0] - qi[0], qj[1] - qi[1]);
         let reach = self.radius[i] + self.radius[j];
-        if dx * dx + dy * dy >= reach * reach {
-            return PairEval::Apart;
-        }
-        let wi = &self.world[self.offsets[i] as usize..self.offsets[i + 1] as usize];
-        let wj = &self.world[self.offsets[j] as usize..self.offsets[j + 1] as usize];
-        let (xi, xj) = (vec2(qi[0], qi[1]), vec2(qj[0], qj[1]));
-        match geometry::overlap_with_hint(wi, wj, xi, xj, &mut mem.hint) {
-            Overlap::Separate => PairEval::Apart,
-            Overlap::Contained => PairEval::Contained,
-            Overlap::Overlapping(g) => {
-                let frame = geometry::contact_frame(&g, xi, xj, self.rule);
-                let (vi, vj) = (self.velocity[i], self.velocity[j]);
-                let bodies = ContactBodies {
-                    v_i: vec2(vi[0], vi[1]),
-                    omega_i: vi[2],
-                    v_j: vec2(vj[0], vj[1]),
-                    omega_j: vj[2],
-                    inv_mass_i: self.inv_mass[i],
-                    inv_mass_j: self.inv_mass[j],
-                    inv_inertia_i: self.inv_inertia[i],
-                    inv_inertia_j: self.inv_inertia[j],
+        let overlap = if dx * dx + dy * dy >= reach * reach {
+            Overlap::Separate
+        } else {
+            let wi = &self.world[self.offsets[i] as usize..self.offsets[i + 1] as usize];
+            let wj = &self.world[self.offsets[j] as usize..self.offsets[j + 1] as usize];
+            let (xi, xj) = (vec2(qi[0], qi[1]), vec2(qj[0], qj[1]));
+            geometry::overlap_with_hint(wi, wj, xi, xj, &mut mem.hint)
+        };
+        let g = match overlap {
+            Overlap::Overlapping(g) => g,
+            other => {
+                (mem.area, mem.spring) = (0.0, 0.0);
+                loads.fill([0.0; 3]);
+                return match other {
+                    Overlap::Contained => PairStatus::Contained,
+                    _ => PairStatus::Apart,
                 };
-                let force = self.law.evaluate_with_damping(
-                    g.area,
-                    mem.area,
-                    mem.spring,
-                    &frame,
-                    &bodies,
-                    mem.damping,
-                );
-                PairEval::Touching { area: g.area, force, frame }
             }
-        }
+        };
+        let (xi, xj) = (vec2(qi[0], qi[1]), vec2(qj[0], qj[1]));
+        let frame = geometry::contact_frame(&g, xi, xj, self.rule);
+        let (vi, vj) = (self.velocity[i], self.velocity[j]);
+        let bodies = ContactBodies {
+            v_i: vec2(vi[0], vi[1]),
+            omega_i: vi[2],
+            v_j: vec2(vj[0], vj[1]),
+            omega_j: vj[2],
+            inv_mass_i: self.inv_mass[i],
+            inv_mass_j: self.inv_mass[j],
+            inv_inertia_i: self.inv_inertia[i],
+            inv_inertia_j: self.inv_inertia[j],
+        };
+        let force: ContactForce = self.law.evaluate_with_damping(
+            g.area,
+            mem.area,
+            mem.spring,
+            &frame,
+            &bodies,
+            mem.damping,
+        );
+        (mem.area, mem.spring) = (g.area, force.spring);
+        let f = force.force_on_j;
+        loads[0] = [-f.x, -f.y, force.torque_i];
+        loads[1] = [f.x, f.y, force.torque_j];
+        *record = PairRecord {
+            point: frame.point,
+            normal: frame.normal,
+            area: g.area,
+            char_length: frame.char_length,
+            fn_total: force.fn_total,
+            fn_elastic: force.fn_elastic,
+            ft: force.ft,
+        };
+        PairStatus::Touching
     }
 }
 

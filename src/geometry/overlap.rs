@@ -207,10 +207,24 @@ fn strictly_inside(poly: &[Vec2], v: Vec2) -> bool {
     })
 }
 
+/// True when `v` lies inside the triangle of edge `k` of `poly` (corner k → k + 1) and the
+/// point `centre` strictly inside `poly`, by more than [`ROBUST_MARGIN`] from each of its three
+/// lines: a sufficient test for `v` strictly inside `poly` (the open triangle lies in the
+/// interior of a convex polygon), of three cross products instead of one per edge. A contact's
+/// corner usually lies in the triangle of the edge it crosses.
+#[inline(always)]
+fn inside_wedge(poly: &[Vec2], centre: Vec2, k: usize, v: Vec2) -> bool {
+    let (r, s) = (poly[k], poly[next(k, poly.len())]);
+    let e = s - r;
+    let (dr, ds, w) = (r - centre, s - centre, v - centre);
+    cross(e, v - r) > robust(e) && cross(dr, w) > robust(dr) && cross(ds, w) < -robust(ds)
+}
+
 /// [`overlap_polygon_polygon`] with the direction between the polygons taken from two points
 /// inside them (`inside_a`, `inside_b`, e.g. their centres of mass, m) and the support searches
 /// started from `hint` (updated). The result is a pure function of `a`, `b`, `inside_a` and
 /// `inside_b`; the hint changes only the time it takes.
+#[inline(always)]
 pub fn overlap_with_hint(
     a: &[Vec2],
     b: &[Vec2],
@@ -228,7 +242,7 @@ pub fn overlap_with_hint(
 
     // A pair that touched is most often still touching across the same edges.
     if let Some(t) = hint.topology {
-        if let Some(result) = overlap_by_topology(a, b, t) {
+        if let Some(result) = overlap_by_topology(a, b, inside_a, inside_b, t) {
             return result;
         }
         hint.topology = None;
@@ -253,6 +267,7 @@ pub fn overlap_with_hint(
 /// it gives without [`overlap_by_topology`] is either robust (a separation by more than
 /// [`ROBUST_MARGIN`], which no topology can coexist with) or given by [`settle`] after it
 /// has tried every topology.
+#[inline(never)]
 fn search(
     a: &[Vec2],
     b: &[Vec2],
@@ -269,14 +284,21 @@ fn search(
     (hint.a, hint.b) = (ka as u8, kb as u8);
     // The line of centres is a candidate separating axis too, and it comes for free: the
     // polygons' extents along it are the support values just found.
-    if reach_a + reach_b < 0.0 {
-        if reach_a + reach_b < -robust(u) {
-            return Overlap::Separate;
-        }
-        return settle(a, b, hint, Overlap::Separate);
-    }
     let ia = facing_edge(a, u, ka);
     let jb = facing_edge(b, -u, kb);
+    if reach_a + reach_b < 0.0 {
+        if reach_a + reach_b < -robust(u) {
+            // Remember a facing edge that separates too, if one does: next step's test of
+            // it is cheaper than this search.
+            if edge_separates(a, ia, b) {
+                hint.separating = (1 + ia) as u8;
+            } else if edge_separates(b, jb, a) {
+                hint.separating = (1 + MAX_VERTICES + jb) as u8;
+            }
+            return Overlap::Separate;
+        }
+        return settle(a, b, inside_a, inside_b, hint, Overlap::Separate);
+    }
 
     // B's corners against the line of A's facing edge: separation test, and the set of B's
     // edges that can cut the result (those with an end strictly inside).
@@ -291,7 +313,7 @@ fn search(
             hint.separating = (1 + ia) as u8;
             return Overlap::Separate;
         }
-        return settle(a, b, hint, Overlap::Separate);
+        return settle(a, b, inside_a, inside_b, hint, Overlap::Separate);
     }
     // bit j: edge j (corner j → corner j+1) has an end strictly inside
     let mut cutting = b_inside | (b_inside >> 1) | ((b_inside & 1) << (m - 1));
@@ -312,7 +334,7 @@ fn search(
             hint.separating = (1 + MAX_VERTICES + jb) as u8;
             return Overlap::Separate;
         }
-        return settle(a, b, hint, Overlap::Separate);
+        return settle(a, b, inside_a, inside_b, hint, Overlap::Separate);
     }
     let mut ring1 = Buffer::new();
     let mut ring2 = Buffer::new();
@@ -339,20 +361,20 @@ fn search(
             continue; // nothing outside this edge
         }
         if d_max <= 0.0 || d_max.is_nan() {
-            return separated(a, b, hint);
+            return separated(a, b, inside_a, inside_b, hint);
         }
         clip::<false>(src.as_slice(), side.filled(len), src.on_a, &src.edge[..len], j as u8, dst);
         std::mem::swap(&mut src, &mut dst);
     }
     if let Some(t) = src.topology() {
-        if let Some(result) = overlap_by_topology(a, b, t) {
+        if let Some(result) = overlap_by_topology(a, b, inside_a, inside_b, t) {
             hint.topology = Some(t);
             return result;
         }
     }
     match finish(src.as_slice(), src.on_a) {
-        Overlap::Separate => separated(a, b, hint),
-        other => settle(a, b, hint, other),
+        Overlap::Separate => separated(a, b, inside_a, inside_b, hint),
+        other => settle(a, b, inside_a, inside_b, hint, other),
     }
 }
 
@@ -361,7 +383,13 @@ fn search(
 /// are disjoint) and answers `Separate`; without one, [`settle`] decides.
 #[cold]
 #[inline(never)]
-fn separated(a: &[Vec2], b: &[Vec2], hint: &mut SupportHint) -> Overlap {
+fn separated(
+    a: &[Vec2],
+    b: &[Vec2],
+    inside_a: Vec2,
+    inside_b: Vec2,
+    hint: &mut SupportHint,
+) -> Overlap {
     if let Some(k) = (0..a.len()).find(|&k| edge_separates(a, k, b)) {
         hint.separating = (1 + k) as u8;
         return Overlap::Separate;
@@ -370,7 +398,7 @@ fn separated(a: &[Vec2], b: &[Vec2], hint: &mut SupportHint) -> Overlap {
         hint.separating = (1 + MAX_VERTICES + k) as u8;
         return Overlap::Separate;
     }
-    settle(a, b, hint, Overlap::Separate)
+    settle(a, b, inside_a, inside_b, hint, Overlap::Separate)
 }
 
 /// The answer for a pair that is neither robustly apart nor generic on the clip's evidence
@@ -379,7 +407,14 @@ fn separated(a: &[Vec2], b: &[Vec2], hint: &mut SupportHint) -> Overlap {
 /// found whatever the clip did; without one, the clip's own answer `fallback` stands.
 #[cold]
 #[inline(never)]
-fn settle(a: &[Vec2], b: &[Vec2], hint: &mut SupportHint, fallback: Overlap) -> Overlap {
+fn settle(
+    a: &[Vec2],
+    b: &[Vec2],
+    inside_a: Vec2,
+    inside_b: Vec2,
+    hint: &mut SupportHint,
+    fallback: Overlap,
+) -> Overlap {
     let (n, m) = (a.len(), b.len());
     const MAX_CROSSINGS: usize = 2 * MAX_VERTICES;
     let mut enter = [(0u8, 0u8); MAX_CROSSINGS];
@@ -408,7 +443,7 @@ fn settle(a: &[Vec2], b: &[Vec2], hint: &mut SupportHint, fallback: Overlap) -> 
     for &(enter_a, enter_b) in &enter[..n_enter] {
         for &(leave_a, leave_b) in &leave[..n_leave] {
             let t = Topology { enter_a, enter_b, leave_a, leave_b };
-            if let Some(result) = overlap_by_topology(a, b, t) {
+            if let Some(result) = overlap_by_topology(a, b, inside_a, inside_b, t) {
                 hint.topology = Some(t);
                 return result;
             }
@@ -424,7 +459,13 @@ fn settle(a: &[Vec2], b: &[Vec2], hint: &mut SupportHint, fallback: Overlap) -> 
 /// inside B and of ∂B inside A close a curve on the boundary of A ∩ B, which is therefore
 /// that curve), and its arithmetic depends on `a`, `b` and `t` only.
 #[inline(always)]
-pub fn overlap_by_topology(a: &[Vec2], b: &[Vec2], t: Topology) -> Option<Overlap> {
+pub fn overlap_by_topology(
+    a: &[Vec2],
+    b: &[Vec2],
+    inside_a: Vec2,
+    inside_b: Vec2,
+    t: Topology,
+) -> Option<Overlap> {
     let (n, m) = (a.len(), b.len());
     let (i1, j1) = (usize::from(t.enter_a), usize::from(t.enter_b));
     let (i2, j2) = (usize::from(t.leave_a), usize::from(t.leave_b));
@@ -453,7 +494,11 @@ pub fn overlap_by_topology(a: &[Vec2], b: &[Vec2], t: Topology) -> Option<Overla
     if i1 != i2 {
         let mut k = next(i1, n);
         loop {
-            if !strictly_inside(b, a[k]) {
+            let v = a[k];
+            let inside = inside_wedge(b, inside_b, j1, v)
+                || (j2 != j1 && inside_wedge(b, inside_b, j2, v))
+                || strictly_inside(b, v);
+            if !inside {
                 return None;
             }
             ring.push_point(a[k]);
@@ -468,7 +513,11 @@ pub fn overlap_by_topology(a: &[Vec2], b: &[Vec2], t: Topology) -> Option<Overla
     if j1 != j2 {
         let mut l = next(j2, m);
         loop {
-            if !strictly_inside(a, b[l]) {
+            let v = b[l];
+            let inside = inside_wedge(a, inside_a, i1, v)
+                || (i2 != i1 && inside_wedge(a, inside_a, i2, v))
+                || strictly_inside(a, v);
+            if !inside {
                 return None;
             }
             ring.push_point(b[l]);
@@ -966,7 +1015,7 @@ mod tests {
                 for leave_a in 0..n {
                     for leave_b in 0..m {
                         let t = Topology { enter_a, enter_b, leave_a, leave_b };
-                        passing += usize::from(overlap_by_topology(a, b, t).is_some());
+                        passing += usize::from(overlap_by_topology(a, b, xa, xb, t).is_some());
                         let mut hint = SupportHint { topology: Some(t), ..Default::default() };
                         let got = overlap_with_hint(a, b, xa, xb, &mut hint);
                         assert_eq!(bits(&got), bits(&reference), "{t:?}: {got:?} {reference:?}");
@@ -1060,7 +1109,8 @@ mod tests {
                 ta += rng.uniform_in(-1.0, 1.0) * jump * 100.0;
                 tb += rng.uniform_in(-1.0, 1.0) * jump * 100.0;
                 let (a, b) = (placed(&pa, ta, xa), placed(&pb, tb, xb));
-                let hit = hint.topology.is_some_and(|t| overlap_by_topology(&a, &b, t).is_some());
+                let hit =
+                    hint.topology.is_some_and(|t| overlap_by_topology(&a, &b, xa, xb, t).is_some());
                 let carried = overlap_with_hint(&a, &b, xa, xb, &mut hint);
                 let fresh = overlap_with_hint(&a, &b, xa, xb, &mut SupportHint::default());
                 assert_eq!(bits(&carried), bits(&fresh), "{carried:?} {fresh:?}");
