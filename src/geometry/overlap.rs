@@ -488,9 +488,9 @@ pub fn overlap_by_topology(
     if !(in2 > mb2 && out2 < -mb2 && cross(ea2, r2 - p2) < -ma2 && cross(ea2, s2 - p2) > ma2) {
         return None;
     }
-    let mut ring = Buffer::new();
     // The same interpolation as a clip of A's edge by B's edge line.
-    ring.push_point(p1 + ea1 * (out1 / (out1 - in1)));
+    let c1 = p1 + ea1 * (out1 / (out1 - in1));
+    let mut fan = Fan::new(c1);
     if i1 != i2 {
         let mut k = next(i1, n);
         loop {
@@ -501,7 +501,7 @@ pub fn overlap_by_topology(
             if !inside {
                 return None;
             }
-            ring.push_point(a[k]);
+            fan.add(v);
             if k == i2 {
                 break;
             }
@@ -509,7 +509,7 @@ pub fn overlap_by_topology(
         }
     }
     let c2 = p2 + ea2 * (in2 / (in2 - out2));
-    ring.push_point(c2);
+    fan.add(c2);
     if j1 != j2 {
         let mut l = next(j2, m);
         loop {
@@ -520,18 +520,15 @@ pub fn overlap_by_topology(
             if !inside {
                 return None;
             }
-            ring.push_point(b[l]);
+            fan.add(v);
             if l == j1 {
                 break;
             }
             l = next(l, m);
         }
     }
-    let pts = ring.as_slice();
-    Some(match area_centroid(pts) {
-        Some((area, centroid)) => {
-            Overlap::Overlapping(OverlapGeometry { area, centroid, c1: pts[0], c2 })
-        }
+    Some(match fan.area_centroid() {
+        Some((area, centroid)) => Overlap::Overlapping(OverlapGeometry { area, centroid, c1, c2 }),
         None => Overlap::Separate,
     })
 }
@@ -567,15 +564,6 @@ impl Buffer {
             self.pts[self.len].write(v);
             self.edge[self.len].write(edge);
             self.on_a |= u64::from(edge_on_a) << self.len;
-            self.len += 1;
-        }
-    }
-
-    /// Appends a vertex without provenance (for [`overlap_by_topology`], which needs none).
-    #[inline(always)]
-    fn push_point(&mut self, v: Vec2) {
-        if self.len < CAP {
-            self.pts[self.len].write(v);
             self.len += 1;
         }
     }
@@ -785,28 +773,66 @@ fn clip<const SRC_IS_A: bool>(
 /// its first vertex; `None` when the area is zero to round-off (see [`Overlap::Separate`]).
 #[inline(always)]
 fn area_centroid(pts: &[Vec2]) -> Option<(f64, Vec2)> {
-    if pts.len() < 3 {
-        return None;
+    let (&first, rest) = pts.split_first()?;
+    let mut fan = Fan::new(first);
+    rest.iter().for_each(|&w| fan.add(w));
+    fan.area_centroid()
+}
+
+/// Area and first moment of a convex polygon summed vertex by vertex as a fan of triangles from
+/// its first vertex, without storing the polygon: one arithmetic for the clipped polygon and
+/// for the remembered-topology path, so that both give the same bits.
+struct Fan {
+    /// The first vertex, m.
+    origin: Vec2,
+    /// The last vertex added, relative to `origin`.
+    last: Vec2,
+    /// Vertices added so far, the first included (saturating at 3: only "fewer than 3" matters).
+    count: u8,
+    /// Twice the area so far, m².
+    area2: f64,
+    /// Σ (p + q)·(p × q) over the triangles so far, m³ (three times twice the first moment).
+    moment: Vec2,
+    /// Max-norm extent of the vertices before `last`, relative to `origin`, m.
+    extent: f64,
+}
+
+impl Fan {
+    #[inline(always)]
+    fn new(origin: Vec2) -> Self {
+        Self { origin, last: ORIGIN, count: 1, area2: 0.0, moment: ORIGIN, extent: 0.0 }
     }
-    let o = pts[0];
-    let mut area2 = 0.0;
-    let mut moment = ORIGIN;
-    let mut extent: f64 = 0.0;
-    let mut p = pts[1] - o;
-    for &w in &pts[2..] {
-        let q = w - o;
-        let c = cross(p, q);
-        area2 += c;
-        moment += (p + q) * c;
-        extent = extent.max(p.x.abs()).max(p.y.abs());
-        p = q;
+
+    /// Adds the next vertex (counter-clockwise).
+    #[inline(always)]
+    fn add(&mut self, w: Vec2) {
+        let q = w - self.origin;
+        if self.count >= 2 {
+            let p = self.last;
+            let c = cross(p, q);
+            self.area2 += c;
+            self.moment += (p + q) * c;
+            self.extent = self.extent.max(p.x.abs()).max(p.y.abs());
+        }
+        self.last = q;
+        self.count = (self.count + 1).min(3);
     }
-    extent = extent.max(p.x.abs()).max(p.y.abs());
-    let magnitude = o.x.abs().max(o.y.abs());
-    if area2 <= AREA_TOL * extent * (extent + magnitude) || area2.is_nan() {
-        return None;
+
+    /// Area (m²) and centroid (m) of the polygon added; `None` when it has fewer than three
+    /// vertices or its area is zero to round-off (see [`Overlap::Separate`]).
+    #[inline(always)]
+    fn area_centroid(&self) -> Option<(f64, Vec2)> {
+        if self.count < 3 {
+            return None;
+        }
+        let (o, p, area2) = (self.origin, self.last, self.area2);
+        let extent = self.extent.max(p.x.abs()).max(p.y.abs());
+        let magnitude = o.x.abs().max(o.y.abs());
+        if area2 <= AREA_TOL * extent * (extent + magnitude) || area2.is_nan() {
+            return None;
+        }
+        Some((0.5 * area2, o + self.moment / (3.0 * area2)))
     }
-    Some((0.5 * area2, o + moment / (3.0 * area2)))
 }
 
 /// Area, centroid and crossing points of the final clipped polygon; bit k of `on_a` says
