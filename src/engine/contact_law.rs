@@ -86,7 +86,7 @@ impl ContactLaw {
 
     /// [`ContactLaw::evaluate`] with the pair's [`ContactLaw::normal_damping_coefficient`]
     /// given (the same bits).
-    #[inline]
+    #[inline(always)]
     pub fn evaluate_with_damping(
         &self,
         area: f64,
