@@ -7,6 +7,7 @@
 pub mod analysis;
 pub mod bench;
 pub mod engine;
+pub mod error;
 pub mod export;
 pub mod geometry;
 pub mod math;

@@ -188,7 +188,7 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(code) => ExitCode::from(code),
         Err(err) => {
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", sandpile::error::chain(err.as_ref()));
             ExitCode::FAILURE
         }
     }
