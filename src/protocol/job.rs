@@ -17,7 +17,7 @@ use crate::engine::{EngineError, EngineParams, Simulation, StageTimes};
 use crate::model::rng::{RngState, SimRng};
 use crate::model::snapshot::StateSnapshot;
 use crate::model::state::SimState;
-use crate::store::CheckpointStore;
+use crate::store::{CheckpointStore, StoreError};
 
 /// Version of the checkpoint payload layout.
 const CHECKPOINT_VERSION: u32 = 1;
@@ -31,29 +31,33 @@ const REMOVE_EVERY: u64 = 1000;
 /// Steps between progress reports.
 const REPORT_EVERY: u64 = 5000;
 
+/// Why a [`StateSink`] could not take a state or a frame: the sink's own error (the protocol
+/// does not know how it stores them), shown as [`JobError::Sink`].
+pub type SinkError = Box<dyn std::error::Error + Send + Sync>;
+
 /// Receives each recorded state as soon as it is complete, and the history frames when the
 /// job records them (`output.frames_every`; see [`super::frames`]).
 pub trait StateSink {
-    fn record(&mut self, state: &RecordedState) -> anyhow::Result<()>;
+    fn record(&mut self, state: &RecordedState) -> Result<(), SinkError>;
 
     /// Called once before the job (re)starts at `from` when it records frames: frames stored
     /// at or after `from` are to be dropped (they will be taken again).
-    fn frames_begin(&mut self, _from: FramePosition) -> anyhow::Result<()> {
+    fn frames_begin(&mut self, _from: FramePosition) -> Result<(), SinkError> {
         Ok(())
     }
 
     /// A history frame.
-    fn frame(&mut self, _frame: &Frame<'_>) -> anyhow::Result<()> {
+    fn frame(&mut self, _frame: &Frame<'_>) -> Result<(), SinkError> {
         Ok(())
     }
 
     /// Makes the frames received so far durable; called before every checkpoint is written.
-    fn frames_flush(&mut self) -> anyhow::Result<()> {
+    fn frames_flush(&mut self) -> Result<(), SinkError> {
         Ok(())
     }
 
     /// The job is over: no frame follows.
-    fn frames_finish(&mut self) -> anyhow::Result<()> {
+    fn frames_finish(&mut self) -> Result<(), SinkError> {
         Ok(())
     }
 }
@@ -277,8 +281,18 @@ pub enum JobError {
     Aborted,
     #[error("invalid job: {0}")]
     Invalid(String),
+    /// The sink could not store a state or a frame.
+    #[error("{0}")]
+    Sink(#[from] SinkError),
+    /// Writing or clearing the checkpoints failed.
     #[error(transparent)]
-    Io(#[from] anyhow::Error),
+    Store(#[from] StoreError),
+    /// The job's parameters could not be encoded (to compare them with a checkpoint's).
+    #[error("encoding the job's parameters: {0}")]
+    EncodeSpec(#[source] serde_json::Error),
+    /// A checkpoint could not be encoded.
+    #[error("encoding a checkpoint: {0}")]
+    EncodeCheckpoint(#[source] postcard::Error),
 }
 
 /// Where the protocol is, saved in checkpoints.
@@ -317,7 +331,7 @@ struct Checkpoint {
 /// Runs (or resumes) a job to the end.
 pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobError> {
     let wall = Instant::now();
-    let spec_json = serde_json::to_string(spec).map_err(anyhow::Error::from)?;
+    let spec_json = serde_json::to_string(spec).map_err(JobError::EncodeSpec)?;
     let params = EngineParams {
         material: spec.material.clone(),
         integrator: spec.integrator.clone(),
@@ -526,8 +540,8 @@ impl Runner<'_> {
             rng: self.rng.state(),
             pre: self.pre.clone(),
         };
-        let bytes = postcard::to_allocvec(&payload).map_err(anyhow::Error::from)?;
-        store.save(&bytes).map_err(anyhow::Error::from)?;
+        let bytes = postcard::to_allocvec(&payload).map_err(JobError::EncodeCheckpoint)?;
+        store.save(&bytes)?;
         Ok(())
     }
 
@@ -740,7 +754,7 @@ impl Runner<'_> {
                         ctl.sink.frames_finish()?;
                     }
                     if let Some(store) = ctl.checkpoints {
-                        store.clear().map_err(anyhow::Error::from)?;
+                        store.clear()?;
                     }
                     return Ok(());
                 }

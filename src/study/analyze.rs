@@ -10,8 +10,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{bail, Context};
+use arrow::array::RecordBatch;
 
+use super::error::{Error, Result};
 use super::keys;
 use super::ledger::{AnalysisRecord, JobRecord, JobStatus};
 use super::lock::JobLock;
@@ -66,14 +67,14 @@ pub fn analyze_states(
     mean_diameter: f64,
     params: &AnalysisParams,
     extra: &BTreeMap<String, String>,
-) -> anyhow::Result<AnalysisSummary> {
-    let Some(first) = states.first() else { bail!("no states to analyse") };
+) -> Result<AnalysisSummary> {
+    let Some(first) = states.first() else { return Err(Error::NoStates) };
     let reference = match from {
         Some(name) => Some(
             states
                 .iter()
                 .find(|s| s.name == name)
-                .with_context(|| format!("no state named {name:?} to compute strains from"))?,
+                .ok_or_else(|| Error::NoReferenceState { name: name.to_owned() })?,
         ),
         None => None,
     };
@@ -83,33 +84,46 @@ pub fn analyze_states(
 
     let mut boxes = BoxTable::default();
     for s in states {
-        boxes.append(box_stress(named(s), &grid).with_context(|| format!("state {}", s.name))?);
+        boxes.append(
+            box_stress(named(s), &grid).map_err(|source| Error::AnalyseState {
+                what: format!("state {}", s.name),
+                source,
+            })?,
+        );
     }
     let mut strains = StrainTable::default();
     if let Some(pre) = reference {
         for post in states.iter().filter(|s| s.name != pre.name) {
-            let result = strain(named(pre), named(post), &grid, params)
-                .with_context(|| format!("strain {} → {}", pre.name, post.name))?;
+            let result = strain(named(pre), named(post), &grid, params).map_err(|source| {
+                Error::AnalyseState {
+                    what: format!("strain {} → {}", pre.name, post.name), source
+                }
+            })?;
             strains.append(result.table);
         }
     }
 
     let mut meta = extra.clone();
-    meta.insert(keys::ANALYSIS_PARAMS.into(), serde_json::to_string(params)?);
+    let params_json = serde_json::to_string(params)
+        .map_err(|source| Error::EncodeJson { what: "the analysis settings", source })?;
+    meta.insert(keys::ANALYSIS_PARAMS.into(), params_json);
     meta.insert(keys::BOX_SIDE.into(), format!("{:?}", grid.side));
     meta.insert(keys::BOX_STRIDE.into(), format!("{:?}", grid.stride));
     meta.insert(keys::FLOOR_TOP.into(), format!("{floor_top:?}"));
     meta.insert(keys::CODE_VERSION.into(), CodeVersion::current().label());
     meta.insert(keys::ANALYSIS_SCHEMA_VERSION.into(), ANALYSIS_SCHEMA_VERSION.to_string());
 
-    std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
-    let write = |file: &str, table: &str, batch: arrow::array::RecordBatch| {
+    std::fs::create_dir_all(out_dir).map_err(Error::io_at("creating", out_dir))?;
+    let write = |file: &str, table: &str, batch: arrow::error::Result<RecordBatch>| {
+        let path = out_dir.join(file);
+        let batch = batch.map_err(|source| Error::BuildTable { path: path.clone(), source })?;
         let mut meta = meta.clone();
         meta.insert(keys::TABLE.into(), table.into());
-        write_table_atomic(&out_dir.join(file), &batch, &meta)
+        write_table_atomic(&path, &batch, &meta)?;
+        Ok::<_, Error>(())
     };
-    write(BOXES_FILE, "boxes", boxes_batch(&boxes)?)?;
-    write(STRAIN_FILE, "strain", strain_batch(&strains)?)?;
+    write(BOXES_FILE, "boxes", boxes_batch(&boxes))?;
+    write(STRAIN_FILE, "strain", strain_batch(&strains))?;
     Ok(AnalysisSummary {
         dir: out_dir.to_owned(),
         states: states.iter().map(|s| s.name.clone()).collect(),
@@ -128,12 +142,14 @@ pub fn job_state_names(spec: &JobSpec) -> Vec<String> {
 
 /// Reads one stored state; the floor top comes from its metadata, else from the top of its
 /// fixed particles.
-pub fn read_stored_state(dir: &Path, name: Option<&str>) -> anyhow::Result<StoredState> {
+pub fn read_stored_state(dir: &Path, name: Option<&str>) -> Result<StoredState> {
     let (snapshot, meta) = read_state(dir)?;
     let floor_top = match meta.extra.get(keys::FLOOR_TOP) {
-        Some(text) => text
-            .parse::<f64>()
-            .with_context(|| format!("{}: bad {} {text:?}", dir.display(), keys::FLOOR_TOP))?,
+        Some(text) => text.parse::<f64>().map_err(|source| Error::FloorTop {
+            dir: dir.to_owned(),
+            text: text.clone(),
+            source,
+        })?,
         None => fixed_top(&snapshot),
     };
     let name = name.map_or(meta.state, str::to_owned);
@@ -160,12 +176,12 @@ pub fn analyze_job(
     job: &PlannedJob,
     job_dir: &Path,
     params: &AnalysisParams,
-) -> anyhow::Result<AnalysisRecord> {
+) -> Result<AnalysisRecord> {
     let clock = Instant::now();
     let states = job_state_names(&job.spec)
         .iter()
         .map(|name| read_stored_state(&job_dir.join(name), Some(name)))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+        .collect::<Result<Vec<_>>>()?;
     let mut extra = BTreeMap::new();
     extra.insert(keys::JOB_ID.to_owned(), job.id.clone());
     extra.insert(keys::PARAMS.to_owned(), job.spec_json());
@@ -194,7 +210,7 @@ pub enum JobAnalysis {
     Done(AnalysisRecord),
     /// Not done yet, or locked by a running process.
     Skipped(String),
-    Failed(anyhow::Error),
+    Failed(Error),
 }
 
 /// `study analyze <manifest>`: recomputes the analysis of every done job of the plan (the
@@ -256,14 +272,14 @@ pub fn analyze_directory(
     dir: &Path,
     box_side_diameters: Option<f64>,
     from: Option<&str>,
-) -> anyhow::Result<AnalysisSummary> {
+) -> Result<AnalysisSummary> {
     let is_state = |d: &Path| d.join(PARTICLES_FILE).is_file() && d.join(CONTACTS_FILE).is_file();
     let mut states = Vec::new();
     if is_state(dir) {
         states.push(read_stored_state(dir, None)?);
     } else {
         let mut subdirs: Vec<PathBuf> = std::fs::read_dir(dir)
-            .with_context(|| format!("listing {}", dir.display()))?
+            .map_err(Error::io_at("listing", dir))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.is_dir() && is_state(p))
             .collect();
@@ -274,11 +290,7 @@ pub fn analyze_directory(
         }
     }
     if states.is_empty() {
-        bail!(
-            "{} holds no state: expected {PARTICLES_FILE} and {CONTACTS_FILE} in it or in its \
-             subdirectories",
-            dir.display()
-        );
+        return Err(Error::NoStatesIn { dir: dir.to_owned() });
     }
     // The reference state first, the others by name.
     states.sort_by_key(|s| (s.name != from.unwrap_or(REFERENCE_STATE), s.name.clone()));
@@ -356,6 +368,6 @@ pub fn describe_job_analysis(a: &JobAnalysis) -> String {
             r.box_rows, r.strain_rows, r.box_side, r.seconds
         ),
         JobAnalysis::Skipped(why) => format!("skipped: {why}"),
-        JobAnalysis::Failed(e) => format!("FAILED: {e:#}"),
+        JobAnalysis::Failed(e) => format!("FAILED: {}", crate::error::chain(e)),
     }
 }

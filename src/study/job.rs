@@ -7,13 +7,16 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use super::analyze::{analyze_job, ANALYSIS_DIR};
+use super::error::{Error, Result};
 use super::keys;
 use super::ledger::{Attempt, JobRecord, JobStatus, ProgressRecord, StageSeconds, StateRecord};
 use super::lock::JobLock;
 use super::plan::PlannedJob;
 use super::provenance::{host_name, now_rfc3339, CodeVersion};
+use crate::error::chain;
 use crate::protocol::{
-    run_job, Frame, FramePosition, JobControl, JobError, Progress, RecordedState, StateSink,
+    run_job, Frame, FramePosition, JobControl, JobError, Progress, RecordedState, SinkError,
+    StateSink,
 };
 use crate::store::{
     remove_stale_temporaries, write_state_with_columns, CheckpointStore, ExtraColumn,
@@ -113,7 +116,7 @@ fn reanalyse(
     mut record: JobRecord,
     lock: JobLock,
     events: &dyn Fn(JobEvent),
-) -> anyhow::Result<JobOutcome> {
+) -> Result<JobOutcome> {
     events(JobEvent::Analyzing);
     let clock = Instant::now();
     let analysis = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
@@ -121,7 +124,7 @@ fn reanalyse(
     }));
     let wall_seconds = clock.elapsed().as_secs_f64();
     let analysis = match analysis {
-        Ok(result) => result.map_err(|e| format!("re-analysis failed: {e:#}")),
+        Ok(result) => result.map_err(|e| format!("re-analysis failed: {}", chain(&e))),
         Err(payload) => Err(format!("re-analysis panicked: {}", panic_message(payload.as_ref()))),
     };
     record.analysis_params = job.analysis.clone();
@@ -144,7 +147,7 @@ fn reanalyse(
 }
 
 /// Removes dot-temporaries left by a killed writer in the job directory and its subfolders.
-fn sweep_temporaries(dir: &Path, job: &PlannedJob) -> anyhow::Result<()> {
+fn sweep_temporaries(dir: &Path, job: &PlannedJob) -> Result<()> {
     let mut dirs = vec![dir.to_owned(), dir.join(ANALYSIS_DIR)];
     dirs.extend(super::analyze::job_state_names(&job.spec).iter().map(|n| dir.join(n)));
     for d in dirs.iter().filter(|d| d.is_dir()) {
@@ -183,10 +186,10 @@ struct DirSink<'a> {
 }
 
 impl StateSink for DirSink<'_> {
-    fn record(&mut self, state: &RecordedState) -> anyhow::Result<()> {
+    fn record(&mut self, state: &RecordedState) -> Result<(), SinkError> {
         let clock = Instant::now();
         let dir = self.dir.join(&state.name);
-        std::fs::create_dir_all(&dir)?;
+        std::fs::create_dir_all(&dir).map_err(Error::io_at("creating", &dir))?;
         remove_stale_temporaries(&dir)?;
         let mut meta = StateMeta::for_snapshot(
             state.name.clone(),
@@ -199,7 +202,9 @@ impl StateSink for DirSink<'_> {
         meta.extra.insert(keys::FLOOR_TOP.into(), format!("{:?}", state.floor_top));
         meta.extra.insert(keys::REMOVED.into(), state.removed.to_string());
         // Particle stress σ^p = (1/A_p) Σ_c r^c ⊗ f^c (SPEC §7) as extra particle columns.
-        let stress = crate::analysis::particle_stress(&state.snapshot)?;
+        let stress = crate::analysis::particle_stress(&state.snapshot).map_err(|source| {
+            Error::AnalyseState { what: format!("state {}", state.name), source }
+        })?;
         let describe = "particle stress (1/A_p) Σ_c r^c_a f^c_b, r from the centre of mass to the \
                         contact point, f the force on the particle; compression negative";
         let columns = [
@@ -225,7 +230,7 @@ impl StateSink for DirSink<'_> {
         Ok(())
     }
 
-    fn frames_begin(&mut self, from: FramePosition) -> anyhow::Result<()> {
+    fn frames_begin(&mut self, from: FramePosition) -> Result<(), SinkError> {
         let mut meta = std::collections::BTreeMap::new();
         meta.insert(keys::JOB_ID.to_owned(), self.job.id.clone());
         meta.insert(keys::SEED.to_owned(), self.job.spec.seed.to_string());
@@ -240,7 +245,7 @@ impl StateSink for DirSink<'_> {
         Ok(())
     }
 
-    fn frame(&mut self, frame: &Frame<'_>) -> anyhow::Result<()> {
+    fn frame(&mut self, frame: &Frame<'_>) -> Result<(), SinkError> {
         let clock = Instant::now();
         if let Some(frames) = &mut self.frames {
             frames.push(frame)?;
@@ -249,7 +254,7 @@ impl StateSink for DirSink<'_> {
         Ok(())
     }
 
-    fn frames_flush(&mut self) -> anyhow::Result<()> {
+    fn frames_flush(&mut self) -> Result<(), SinkError> {
         let clock = Instant::now();
         if let Some(frames) = &mut self.frames {
             frames.flush()?;
@@ -258,7 +263,7 @@ impl StateSink for DirSink<'_> {
         Ok(())
     }
 
-    fn frames_finish(&mut self) -> anyhow::Result<()> {
+    fn frames_finish(&mut self) -> Result<(), SinkError> {
         let clock = Instant::now();
         if let Some(frames) = &mut self.frames {
             frames.finish()?;
@@ -290,7 +295,7 @@ pub fn run_job_in_dir(
 ) -> JobOutcome {
     match run_locked(ctx, job, dir, events) {
         Ok(outcome) => outcome,
-        Err(e) => JobOutcome::Failed(format!("{e:#}")),
+        Err(e) => JobOutcome::Failed(chain(&e)),
     }
 }
 
@@ -299,8 +304,8 @@ fn run_locked(
     job: &PlannedJob,
     dir: &Path,
     events: &dyn Fn(JobEvent),
-) -> anyhow::Result<JobOutcome> {
-    std::fs::create_dir_all(dir)?;
+) -> Result<JobOutcome> {
+    std::fs::create_dir_all(dir).map_err(Error::io_at("creating", dir))?;
     let lock = match JobLock::acquire(dir) {
         Ok(lock) => lock,
         Err(e @ super::lock::LockError::Busy { .. }) => return Ok(JobOutcome::Busy(e.to_string())),
@@ -310,11 +315,7 @@ fn run_locked(
     let previous = JobRecord::read(dir)?;
     if let Some(p) = &previous {
         if p.spec != job.spec {
-            anyhow::bail!(
-                "{} was written for other parameters than the plan's (use a new output \
-                 directory, or --force to move it aside)",
-                JobRecord::path(dir).display()
-            );
+            return Err(Error::OtherParameters { path: JobRecord::path(dir) });
         }
         if p.status == JobStatus::Done {
             if p.analysis_params == job.analysis {
@@ -441,7 +442,7 @@ fn run_locked(
             return Ok(JobOutcome::Cancelled { time });
         }
         Ok(Err(e)) => {
-            let reason = format!("{:#}", anyhow::Error::from(e));
+            let reason = chain(&e);
             record.failure = Some(reason.clone());
             finish(&mut record, JobStatus::Failed, format!("failed: {reason}"));
             record.write(dir)?;
@@ -478,7 +479,7 @@ fn run_locked(
     record.steps += out.steps;
     record.stage_seconds.add(&stages);
     let analysis = match analysis {
-        Ok(result) => result.map_err(|e| format!("analysis failed: {e:#}")),
+        Ok(result) => result.map_err(|e| format!("analysis failed: {}", chain(&e))),
         Err(payload) => Err(format!("analysis panicked: {}", panic_message(payload.as_ref()))),
     };
     match analysis {

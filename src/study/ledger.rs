@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use super::error::{Error, Result};
 use super::manifest::Manifest;
 use super::plan::{Plan, PlannedJob};
 use super::provenance::{host_name, now_rfc3339, CodeVersion};
@@ -361,21 +362,13 @@ impl JobRecord {
 
     /// Reads `job_dir/job.json`; `Ok(None)` if absent. A record of another
     /// [`RECORD_FORMAT`] is an error naming both versions.
-    pub fn read(job_dir: &Path) -> anyhow::Result<Option<JobRecord>> {
-        let path = Self::path(job_dir);
-        match std::fs::read_to_string(&path) {
-            Ok(text) => parse_record(&path, &text, "job record").map(Some),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-            Err(e) => Err(anyhow::anyhow!("cannot read {}: {e}", path.display())),
-        }
+    pub fn read(job_dir: &Path) -> Result<Option<JobRecord>> {
+        read_record(&Self::path(job_dir), "job record")
     }
 
     /// Atomically writes `job_dir/job.json`.
-    pub fn write(&self, job_dir: &Path) -> anyhow::Result<()> {
-        let mut text = serde_json::to_string_pretty(self)?;
-        text.push('\n');
-        write_atomic(&Self::path(job_dir), text.as_bytes())?;
-        Ok(())
+    pub fn write(&self, job_dir: &Path) -> Result<()> {
+        write_record(&Self::path(job_dir), self, "the job record")
     }
 
     /// The record of a state, if recorded.
@@ -447,21 +440,14 @@ impl StudyRecord {
 
     /// Reads `output/study.json`: `Ok(None)` if absent; an error naming the file if it cannot
     /// be read or parsed, or is of another [`RECORD_FORMAT`].
-    pub fn load(output: &Path) -> anyhow::Result<Option<StudyRecord>> {
-        let path = output.join(STUDY_FILE);
-        match std::fs::read_to_string(&path) {
-            Ok(text) => parse_record(&path, &text, "study record").map(Some),
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-            Err(e) => Err(anyhow::anyhow!("cannot read {}: {e}", path.display())),
-        }
+    pub fn load(output: &Path) -> Result<Option<StudyRecord>> {
+        read_record(&output.join(STUDY_FILE), "study record")
     }
 
     /// Reads `output/study.json` for an update. One that cannot be read is not overwritten
     /// (it holds the run history): it is renamed to `study.json.unreadable` (`.1`, `.2`, … if
     /// taken), and the returned note says why and where it went.
-    pub fn load_or_set_aside(
-        output: &Path,
-    ) -> anyhow::Result<(Option<StudyRecord>, Option<String>)> {
+    pub fn load_or_set_aside(output: &Path) -> Result<(Option<StudyRecord>, Option<String>)> {
         let error = match Self::load(output) {
             Ok(record) => return Ok((record, None)),
             Err(e) => e,
@@ -473,11 +459,11 @@ impl StudyRecord {
             aside = output.join(format!("{STUDY_FILE}.unreadable.{n}"));
             n += 1;
         }
-        std::fs::rename(&path, &aside).map_err(|e| {
-            anyhow::anyhow!("{error:#}; moving it to {} failed too: {e}", aside.display())
-        })?;
+        if let Err(source) = std::fs::rename(&path, &aside) {
+            return Err(Error::SetAside { unreadable: Box::new(error), aside, source });
+        }
         let note = format!(
-            "warning: {error:#}; kept it as {} and started a new {STUDY_FILE} (the run history \
+            "warning: {error}; kept it as {} and started a new {STUDY_FILE} (the run history \
              before now is in the old file)",
             aside.display()
         );
@@ -525,11 +511,21 @@ impl StudyRecord {
     }
 
     /// Atomically writes `output/study.json`.
-    pub fn write(&self, output: &Path) -> anyhow::Result<()> {
-        let mut text = serde_json::to_string_pretty(self)?;
-        text.push('\n');
-        write_atomic(&output.join(STUDY_FILE), text.as_bytes())?;
-        Ok(())
+    pub fn write(&self, output: &Path) -> Result<()> {
+        write_record(&output.join(STUDY_FILE), self, "the study record")
+    }
+}
+
+/// Reads a `job.json` or `study.json` (`what`: "job record" or "study record"): `Ok(None)` if
+/// absent.
+fn read_record<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    what: &'static str,
+) -> Result<Option<T>> {
+    match std::fs::read_to_string(path) {
+        Ok(text) => parse_record(path, &text, what).map(Some),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(source) => Err(Error::ReadRecord { path: path.to_owned(), source }),
     }
 }
 
@@ -538,26 +534,25 @@ impl StudyRecord {
 fn parse_record<T: serde::de::DeserializeOwned>(
     path: &Path,
     text: &str,
-    what: &str,
-) -> anyhow::Result<T> {
-    let value: serde_json::Value = serde_json::from_str(text)
-        .map_err(|e| anyhow::anyhow!("{}: unreadable {what}: {e}", path.display()))?;
+    what: &'static str,
+) -> Result<T> {
+    let unreadable = |source| Error::UnreadableRecord { path: path.to_owned(), what, source };
+    let value: serde_json::Value = serde_json::from_str(text).map_err(unreadable)?;
     match value.get("format").and_then(serde_json::Value::as_u64) {
         Some(f) if f == u64::from(RECORD_FORMAT) => {}
-        Some(f) => anyhow::bail!(
-            "{}: {what} of format {f}, but this build reads format {RECORD_FORMAT} (written by \
-             {} version of sandpile)",
-            path.display(),
-            if f > u64::from(RECORD_FORMAT) { "a newer" } else { "an older" }
-        ),
-        None => anyhow::bail!(
-            "{}: unreadable {what}: field `format` missing or not a non-negative integer \
-             (expected {RECORD_FORMAT})",
-            path.display()
-        ),
+        Some(found) => return Err(Error::RecordFormat { path: path.to_owned(), what, found }),
+        None => return Err(Error::RecordFormatMissing { path: path.to_owned(), what }),
     }
-    serde_json::from_value(value)
-        .map_err(|e| anyhow::anyhow!("{}: unreadable {what}: {e}", path.display()))
+    serde_json::from_value(value).map_err(unreadable)
+}
+
+/// Atomically writes a record as pretty JSON with a final newline.
+fn write_record<T: Serialize>(path: &Path, record: &T, what: &'static str) -> Result<()> {
+    let mut text = serde_json::to_string_pretty(record)
+        .map_err(|source| Error::EncodeJson { what, source })?;
+    text.push('\n');
+    write_atomic(path, text.as_bytes())?;
+    Ok(())
 }
 
 /// A new run record for this process.

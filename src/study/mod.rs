@@ -27,6 +27,7 @@
 //! - [`run`] and [`pool`]: `study run`: the pre-flight check of the output, the worker pool.
 //! - [`job`]: one job in its directory: lock, run or resume, store states, analyse.
 //! - [`lock`]: per-job lock files with stale-lock recovery.
+//! - [`error`]: what can go wrong, naming the file, option or command concerned.
 //! - [`ledger`]: `job.json` and `study.json`.
 //! - [`analyze`] and [`tables`]: the analysis tables of a job or of any directory of states.
 //! - [`status`], [`progress`], [`provenance`]: reporting.
@@ -35,6 +36,7 @@
 
 pub mod analyze;
 pub mod cost;
+pub mod error;
 pub mod job;
 pub mod ledger;
 pub mod lock;
@@ -53,6 +55,7 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 
 pub use analyze::{analyze_directory, analyze_study, AnalysisSummary, JobAnalysis};
+pub use error::{Error, Result};
 pub use job::JobOutcome;
 pub use manifest::{manifest_schema_json, read_manifest, Manifest, ManifestError, Problem};
 pub use plan::{Plan, PlannedJob};
@@ -91,18 +94,20 @@ pub mod keys {
 /// `--signal=B:USR1@<lead>` sends before a time limit); a second one ends the process at once
 /// with status 130. Jobs watching the flag write a checkpoint and stop, and the run exits
 /// non-zero, so an interrupted Slurm task does not count as done.
-pub fn cancel_on_signals() -> anyhow::Result<Arc<AtomicBool>> {
+pub fn cancel_on_signals() -> Result<Arc<AtomicBool>> {
     let flag = Arc::new(AtomicBool::new(false));
     #[cfg(unix)]
     for signal in
         [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM, signal_hook::consts::SIGUSR1]
     {
         // Registered first, so it sees the flag as the previous signal left it.
-        signal_hook::flag::register_conditional_shutdown(signal, 130, Arc::clone(&flag))?;
-        signal_hook::flag::register(signal, Arc::clone(&flag))?;
+        signal_hook::flag::register_conditional_shutdown(signal, 130, Arc::clone(&flag))
+            .map_err(Error::Signals)?;
+        signal_hook::flag::register(signal, Arc::clone(&flag)).map_err(Error::Signals)?;
     }
     #[cfg(not(unix))]
-    signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&flag))?;
+    signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&flag))
+        .map_err(Error::Signals)?;
     Ok(flag)
 }
 

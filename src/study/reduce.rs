@@ -137,7 +137,7 @@ pub fn report_plan(plan: &Plan) -> report::Result<ReportOutcome> {
 
 /// The study-level reduction over the done jobs of `plan` ([`report_plan`]); returns a
 /// one-line description of what it wrote.
-pub fn reduce_results(plan: &Plan) -> anyhow::Result<String> {
+pub fn reduce_results(plan: &Plan) -> report::Result<String> {
     let outcome = report_plan(plan)?;
     Ok(format!(
         "wrote {}/reduced/ (fields, profiles, summary), {} figures and {}",
@@ -148,7 +148,7 @@ pub fn reduce_results(plan: &Plan) -> anyhow::Result<String> {
 }
 
 /// `study reduce`: checks the outcomes, and reduces the results if every job is done.
-pub fn reduce_study(plan: &Plan) -> anyhow::Result<ReduceReport> {
+pub fn reduce_study(plan: &Plan) -> report::Result<ReduceReport> {
     let not_done = check_outcomes(plan);
     // Reduce over the jobs that are done, even when some are not (the report says how many
     // are missing); the exit status still says whether the study is complete.

@@ -6,8 +6,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use anyhow::Context;
-
+use super::error::{Error, Result};
 use super::job::{run_job_in_dir, JobContext, JobEvent, JobOutcome};
 use super::ledger::{this_run, JobRecord, JobStatus, StudyRecord};
 use super::lock::JobLock;
@@ -209,12 +208,12 @@ pub fn parameter_differences(stored: &JobRecord, planned: &PlannedJob) -> String
 }
 
 /// Job directories of `plan.output` that hold results of other parameters than the plan's.
-pub fn find_superseded(plan: &Plan) -> anyhow::Result<Vec<Superseded>> {
+pub fn find_superseded(plan: &Plan) -> Result<Vec<Superseded>> {
     let jobs_dir = plan.output.join(JOBS_DIR);
     let entries = match fs::read_dir(&jobs_dir) {
         Ok(entries) => entries,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(e).with_context(|| format!("listing {}", jobs_dir.display())),
+        Err(e) => return Err(Error::io("listing", jobs_dir, e)),
     };
     let mut names: Vec<String> = entries
         .filter_map(|e| e.ok())
@@ -253,16 +252,15 @@ pub fn find_superseded(plan: &Plan) -> anyhow::Result<Vec<Superseded>> {
 }
 
 /// Moves superseded job directories to `<output>/superseded/`.
-fn move_aside(plan: &Plan, found: &[Superseded]) -> anyhow::Result<()> {
+fn move_aside(plan: &Plan, found: &[Superseded]) -> Result<()> {
     let target_dir = plan.output.join(SUPERSEDED_DIR);
-    fs::create_dir_all(&target_dir)?;
+    fs::create_dir_all(&target_dir).map_err(Error::io_at("creating", &target_dir))?;
     for s in found {
         if let Some(holder) = JobLock::probe(&s.dir) {
-            anyhow::bail!(
-                "{} is being run by {}; stop that process first",
-                s.dir.display(),
-                holder.map_or_else(|| "another process".to_owned(), |h| h.to_string())
-            );
+            return Err(Error::BeingRun {
+                dir: s.dir.clone(),
+                holder: holder.map_or_else(|| "another process".to_owned(), |h| h.to_string()),
+            });
         }
         let name = s.dir.file_name().expect("job dirs have names").to_string_lossy().into_owned();
         let mut target = target_dir.join(&name);
@@ -271,8 +269,11 @@ fn move_aside(plan: &Plan, found: &[Superseded]) -> anyhow::Result<()> {
             target = target_dir.join(format!("{name}.{n}"));
             n += 1;
         }
-        fs::rename(&s.dir, &target)
-            .with_context(|| format!("moving {} to {}", s.dir.display(), target.display()))?;
+        fs::rename(&s.dir, &target).map_err(|source| Error::Move {
+            from: s.dir.clone(),
+            to: target.clone(),
+            source,
+        })?;
     }
     Ok(())
 }
@@ -282,18 +283,15 @@ pub const MAX_THREADS_PER_JOB: usize = 1024;
 
 /// Checks a requested number of force-loop threads per job: 1 to [`MAX_THREADS_PER_JOB`],
 /// and a pool of that many threads can be started here (the engine starts one per job).
-pub fn check_threads_per_job(threads: usize) -> anyhow::Result<usize> {
+pub fn check_threads_per_job(threads: usize) -> Result<usize> {
     if !(1..=MAX_THREADS_PER_JOB).contains(&threads) {
-        anyhow::bail!(
-            "--threads-per-job {threads}: expected 1 to {MAX_THREADS_PER_JOB} force-loop threads \
-             per job (this machine has {} cores)",
-            cores()
-        );
+        return Err(Error::ThreadsPerJob { threads, cores: cores() });
     }
     if threads > 1 {
-        rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| {
-            anyhow::anyhow!("--threads-per-job {threads}: cannot start that many threads: {e}")
-        })?;
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .map_err(|source| Error::ThreadPool { threads, source })?;
     }
     Ok(threads)
 }
@@ -305,10 +303,7 @@ pub fn cores() -> usize {
 
 /// Updates `study.json` under the study lock (several processes may run one study). Returns
 /// a warning when the previous `study.json` could not be read and was kept aside.
-fn update_study_record(
-    plan: &Plan,
-    edit: impl FnOnce(&mut StudyRecord),
-) -> anyhow::Result<Option<String>> {
+fn update_study_record(plan: &Plan, edit: impl FnOnce(&mut StudyRecord)) -> Result<Option<String>> {
     let lock_path = plan.output.join(super::STUDY_LOCK_FILE);
     let lock = fs::OpenOptions::new()
         .create(true)
@@ -316,8 +311,8 @@ fn update_study_record(
         .read(true)
         .write(true)
         .open(&lock_path)
-        .with_context(|| format!("opening {}", lock_path.display()))?;
-    fs4::FileExt::lock(&lock).with_context(|| format!("locking {}", lock_path.display()))?;
+        .map_err(Error::io_at("opening", &lock_path))?;
+    fs4::FileExt::lock(&lock).map_err(Error::io_at("locking", &lock_path))?;
     let (previous, note) = StudyRecord::load_or_set_aside(&plan.output)?;
     let mut record = StudyRecord::for_plan(plan, previous);
     edit(&mut record);
@@ -330,13 +325,9 @@ fn update_study_record(
 /// Runs the plan: jobs done already are skipped, the others run (or resume) on a pool. Job
 /// failures are outcomes, not errors; errors are reserved for what stops the run from starting
 /// (superseded results without `--force`, an unwritable output directory).
-pub fn run_study(
-    plan: &Plan,
-    opts: &RunOptions,
-    cancel: &AtomicBool,
-) -> anyhow::Result<RunSummary> {
+pub fn run_study(plan: &Plan, opts: &RunOptions, cancel: &AtomicBool) -> Result<RunSummary> {
     let jobs_dir = plan.output.join(JOBS_DIR);
-    fs::create_dir_all(&jobs_dir).with_context(|| format!("creating {}", jobs_dir.display()))?;
+    fs::create_dir_all(&jobs_dir).map_err(Error::io_at("creating", &jobs_dir))?;
     let superseded = find_superseded(plan)?;
     if !superseded.is_empty() {
         if !opts.force {
@@ -354,12 +345,13 @@ pub fn run_study(
         None => plan.jobs.iter().collect(),
         Some(k) => match plan.jobs.get(k) {
             Some(job) => vec![job],
-            None => anyhow::bail!(
-                "--job-index {k}: the plan of {} has {} jobs (indices 0 to {})",
-                plan.manifest_path.display(),
-                plan.jobs.len(),
-                plan.jobs.len().saturating_sub(1)
-            ),
+            None => {
+                return Err(Error::JobIndex {
+                    index: k,
+                    manifest: plan.manifest_path.clone(),
+                    jobs: plan.jobs.len(),
+                })
+            }
         },
     };
     // Jobs done already are not handed to the pool.

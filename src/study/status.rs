@@ -2,6 +2,7 @@
 
 use std::fmt;
 
+use super::error::Result;
 use super::ledger::{JobRecord, JobStatus};
 use super::lock::JobLock;
 use super::plan::Plan;
@@ -44,7 +45,7 @@ impl StatusReport {
 }
 
 /// Reads the state of every job of the plan (read-only: no lock is taken over).
-pub fn study_status(plan: &Plan) -> anyhow::Result<StatusReport> {
+pub fn study_status(plan: &Plan) -> Result<StatusReport> {
     let mut rows = Vec::new();
     for job in &plan.jobs {
         let dir = plan.job_dir(&job.id);
@@ -59,7 +60,7 @@ pub fn study_status(plan: &Plan) -> anyhow::Result<StatusReport> {
                 sim_time: None,
                 wall_seconds: 0.0,
                 attempts: 0,
-                note: format!("{e:#}"),
+                note: crate::error::chain(&e),
             },
             Ok(None) => StatusRow {
                 id: job.id.clone(),

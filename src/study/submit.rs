@@ -11,11 +11,11 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use anyhow::Context;
-
+use super::error::{Error, Result};
 use super::ledger::{JobRecord, JobStatus};
 use super::plan::Plan;
 use super::run::{find_superseded, SupersededResults};
+use crate::error::chain;
 use crate::slurm::{self, JobState, SlurmOptions, Submission, TaskState};
 
 /// Indices (plan order) of the jobs whose recorded outcome is not `done`: never run, failed,
@@ -33,67 +33,72 @@ pub fn jobs_to_run(plan: &Plan) -> Vec<usize> {
 }
 
 /// The last submission recorded in `output`, if any.
-pub fn read_submission(output: &Path) -> anyhow::Result<Option<Submission>> {
+pub fn read_submission(output: &Path) -> Result<Option<Submission>> {
     let path = slurm::submission_path(output);
     match fs::read_to_string(&path) {
-        Ok(text) => Ok(Some(
-            serde_json::from_str(&text).with_context(|| format!("reading {}", path.display()))?,
-        )),
+        Ok(text) => match serde_json::from_str(&text) {
+            Ok(submission) => Ok(Some(submission)),
+            Err(source) => Err(Error::ParseJson { path, source }),
+        },
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
+        Err(e) => Err(Error::io("reading", path, e)),
     }
 }
 
 /// What `squeue` lists of the caller's jobs, one entry per array task; an error if `squeue` is
 /// not on `PATH` or fails.
-pub fn squeue_states() -> anyhow::Result<Vec<TaskState>> {
+pub fn squeue_states() -> Result<Vec<TaskState>> {
     let squeue = slurm::find_executable("squeue", std::env::var_os("PATH").as_deref())?;
-    let out = Command::new(&squeue)
-        .args(slurm::squeue_args())
-        .output()
-        .with_context(|| format!("running {}", squeue.display()))?;
+    let stdout = run_command(&squeue, slurm::squeue_args(), || "squeue".to_owned())?;
+    Ok(slurm::parse_squeue(&stdout))
+}
+
+/// Runs `program` with `args`; its standard output, or an error naming `command()` with the
+/// exit status and the standard error.
+fn run_command<I, S>(program: &Path, args: I, command: impl FnOnce() -> String) -> Result<String>
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<std::ffi::OsStr>,
+{
+    let out =
+        Command::new(program).args(args).output().map_err(Error::io_at("running", program))?;
     if !out.status.success() {
-        anyhow::bail!(
-            "squeue failed ({}): {}",
-            out.status,
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
+        return Err(Error::CommandFailed {
+            command: command(),
+            status: out.status,
+            stderr: String::from_utf8_lossy(&out.stderr).trim().to_owned(),
+        });
     }
-    Ok(slurm::parse_squeue(&String::from_utf8_lossy(&out.stdout)))
+    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
 }
 
 /// Writes `text` to `path` through a temporary file and a rename, with mode `mode`.
-fn write_atomic(path: &Path, text: &str, mode: u32) -> anyhow::Result<()> {
+fn write_atomic(path: &Path, text: &str, mode: u32) -> Result<()> {
     use std::os::unix::fs::PermissionsExt;
     let name = path.file_name().expect("a file name").to_string_lossy();
     let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-    fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-    fs::set_permissions(&tmp, fs::Permissions::from_mode(mode))?;
-    fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+    fs::write(&tmp, text).map_err(Error::io_at("writing", &tmp))?;
+    fs::set_permissions(&tmp, fs::Permissions::from_mode(mode))
+        .map_err(Error::io_at("setting the mode of", &tmp))?;
+    fs::rename(&tmp, path).map_err(Error::io_at("writing", path))
 }
 
-fn absolute(what: &'static str, path: &Path) -> anyhow::Result<PathBuf> {
-    let abs = std::path::absolute(path)
-        .with_context(|| format!("making the {what} path {} absolute", path.display()))?;
+fn absolute(what: &'static str, path: &Path) -> Result<PathBuf> {
+    let abs = std::path::absolute(path).map_err(|source| Error::Absolute {
+        what,
+        path: path.to_owned(),
+        source,
+    })?;
     slurm::check_path(what, &abs)?;
     Ok(abs)
 }
 
 /// Runs `sbatch` on `script` and returns the job id it printed.
-fn sbatch(sbatch: &Path, script: &Path, after_any: Option<u64>) -> anyhow::Result<u64> {
-    let out = Command::new(sbatch)
-        .args(slurm::sbatch_args(script, after_any))
-        .output()
-        .with_context(|| format!("running {}", sbatch.display()))?;
-    if !out.status.success() {
-        anyhow::bail!(
-            "sbatch {} failed ({}): {}",
-            script.display(),
-            out.status,
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
-    }
-    Ok(slurm::parse_sbatch_job_id(&String::from_utf8_lossy(&out.stdout))?)
+fn sbatch(sbatch: &Path, script: &Path, after_any: Option<u64>) -> Result<u64> {
+    let stdout = run_command(sbatch, slurm::sbatch_args(script, after_any), || {
+        format!("sbatch {}", script.display())
+    })?;
+    Ok(slurm::parse_sbatch_job_id(&stdout)?)
 }
 
 /// What `study slurm` did.
@@ -117,7 +122,7 @@ pub fn submit_study(
     opts: &SlurmOptions,
     dry_run: bool,
     say: &mut dyn FnMut(&str),
-) -> anyhow::Result<SlurmOutcome> {
+) -> Result<SlurmOutcome> {
     opts.validate()?;
     let superseded = find_superseded(plan)?;
     if !superseded.is_empty() {
@@ -130,7 +135,7 @@ pub fn submit_study(
     }
     let manifest = absolute("manifest", &plan.manifest_path)?;
     let output = absolute("output", &plan.output)?;
-    let exe = std::env::current_exe().context("finding the study executable")?;
+    let exe = std::env::current_exe().map_err(Error::CurrentExe)?;
     slurm::check_path("study executable", &exe)?;
     let sbatch_exe = if dry_run {
         None
@@ -152,8 +157,9 @@ pub fn submit_study(
                 }
             }
             Err(e) => say(&format!(
-                "warning: cannot ask Slurm about the last submission (array {}): {e:#}",
-                previous.array_job_id
+                "warning: cannot ask Slurm about the last submission (array {}): {}",
+                previous.array_job_id,
+                chain(&e)
             )),
         }
         job_indices.retain(|j| !active.contains(j));
@@ -172,7 +178,7 @@ pub fn submit_study(
 
     let dir = slurm::slurm_dir(&output);
     let logs = slurm::logs_dir(&output);
-    fs::create_dir_all(&logs).with_context(|| format!("creating {}", logs.display()))?;
+    fs::create_dir_all(&logs).map_err(Error::io_at("creating", &logs))?;
     let array_path = slurm::array_script_path(&output);
     let reducer_path = slurm::reducer_script_path(&output);
     write_atomic(
@@ -204,15 +210,12 @@ pub fn submit_study(
     let array_job_id = sbatch(&sbatch_exe, &array_path, None)?;
     let reducer_job_id = match sbatch(&sbatch_exe, &reducer_path, Some(array_job_id)) {
         Ok(id) => id,
-        Err(e) => {
-            return Err(e.context(format!(
-                "the array {array_job_id} was submitted, its reducer was not: cancel the array \
-                 (scancel {array_job_id}) or run `study reduce` by hand once it has ended"
-            )))
-        }
+        Err(e) => return Err(Error::ReducerNotSubmitted { array_job_id, source: Box::new(e) }),
     };
     let submission = Submission { array_job_id, reducer_job_id, job_indices };
-    let json = serde_json::to_string_pretty(&submission)? + "\n";
+    let json = serde_json::to_string_pretty(&submission)
+        .map_err(|source| Error::EncodeJson { what: "the submission", source })?
+        + "\n";
     write_atomic(&dir.join(format!("submission-{array_job_id}.json")), &json, 0o644)?;
     write_atomic(&slurm::submission_path(&output), &json, 0o644)?;
     Ok(SlurmOutcome::Submitted(submission))
@@ -221,7 +224,7 @@ pub fn submit_study(
 /// The lines `study status` adds for a study submitted to Slurm: the array and reducer ids and
 /// the Slurm state of each task `squeue` still lists. `None` if the study was never submitted.
 /// Outcomes are not read from here: Slurm forgets finished jobs.
-pub fn slurm_status(plan: &Plan) -> anyhow::Result<Option<String>> {
+pub fn slurm_status(plan: &Plan) -> Result<Option<String>> {
     let Some(sub) = read_submission(&plan.output)? else { return Ok(None) };
     let mut text = format!(
         "slurm: array {} ({} tasks), reducer {} (afterany)",
@@ -232,7 +235,7 @@ pub fn slurm_status(plan: &Plan) -> anyhow::Result<Option<String>> {
     let states = match squeue_states() {
         Ok(s) => s,
         Err(e) => {
-            text.push_str(&format!("\n  Slurm states unknown: {e:#}"));
+            text.push_str(&format!("\n  Slurm states unknown: {}", chain(&e)));
             return Ok(Some(text));
         }
     };

@@ -9,7 +9,7 @@ use sandpile::engine::EngineError;
 use sandpile::model::snapshot::StateSnapshot;
 use sandpile::protocol::params::{PourUntil, ProtocolKind};
 use sandpile::protocol::{
-    run_job, JobControl, JobError, JobSpec, Phase, Progress, RecordedState, StateSink,
+    run_job, JobControl, JobError, JobSpec, Phase, Progress, RecordedState, SinkError, StateSink,
 };
 use sandpile::store::CheckpointStore;
 
@@ -30,7 +30,7 @@ pub fn small_spec(protocol: ProtocolKind, particles: u32) -> JobSpec {
 pub struct Collect(pub Vec<RecordedState>);
 
 impl StateSink for Collect {
-    fn record(&mut self, state: &RecordedState) -> anyhow::Result<()> {
+    fn record(&mut self, state: &RecordedState) -> Result<(), SinkError> {
         self.0.push(state.clone());
         Ok(())
     }

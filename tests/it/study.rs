@@ -12,7 +12,6 @@ use sandpile::study::ledger::{JobRecord, JobStatus, StudyRecord};
 use sandpile::study::lock::{JobLock, LockError, LOCK_FILE};
 use sandpile::study::{
     analyze_directory, manifest_schema_json, run_study, JobOutcome, Plan, ProgressMode, RunOptions,
-    SupersededResults,
 };
 
 fn repo(path: &str) -> PathBuf {
@@ -633,7 +632,7 @@ fn study_second_run_skips_and_changed_parameters_are_refused() {
     let changed = tiny_plan(dir.path(), &output, 500.0);
     let err = run_study(&changed, &quiet(None), &cancel).unwrap_err();
     let message = format!("{err:#}");
-    assert!(err.downcast_ref::<SupersededResults>().is_some(), "{message}");
+    assert!(matches!(err, sandpile::study::Error::Superseded(_)), "{message}");
     for fragment in ["pour.insertion_rate: 400.0 → 500.0", "--output", "--force", &same.jobs[0].id]
     {
         assert!(message.contains(fragment), "{fragment:?} missing in:\n{message}");
