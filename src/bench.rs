@@ -17,6 +17,25 @@ use crate::model::params::{ShapeParams, STANDARD_GRAVITY};
 use crate::model::rng::SimRng;
 use crate::model::state::SimState;
 
+/// Why the benchmark could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    /// Building the heap or a timed step failed.
+    #[error(transparent)]
+    Engine(#[from] EngineError),
+    /// The packing cache cannot be written (`op`: creating, writing, renaming).
+    #[error("{op} the packing cache {}: {source}", path.display())]
+    Cache {
+        op: &'static str,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The packing cannot be encoded for the cache.
+    #[error("encoding the packing for the cache: {0}")]
+    Encode(#[source] postcard::Error),
+}
+
 /// Bump when the packing recipe changes, so stale caches are not reused.
 const PACKING_VERSION: u32 = 1;
 
@@ -79,7 +98,7 @@ impl From<&StageTimes> for StageFractions {
 }
 
 /// Runs the benchmark; `progress` receives human-readable lines.
-pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> anyhow::Result<BenchReport> {
+pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> Result<BenchReport, BenchError> {
     let setup = Instant::now();
     let cache = cfg.cache_dir.as_ref().map(|d| {
         d.join(format!("packing-v{PACKING_VERSION}-n{}-seed{}.bin", cfg.particles, cfg.seed))
@@ -141,13 +160,18 @@ fn load_cached(path: &Path) -> Option<SimState> {
     postcard::from_bytes(&bytes).ok()
 }
 
-fn store_cached(path: &Path, state: &SimState) -> anyhow::Result<()> {
+fn store_cached(path: &Path, state: &SimState) -> Result<(), BenchError> {
+    let cache = |op, path: &Path| {
+        let path = path.to_owned();
+        move |source| BenchError::Cache { op, path, source }
+    };
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)?;
+        std::fs::create_dir_all(dir).map_err(cache("creating the folder of", path))?;
     }
     let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, postcard::to_allocvec(state)?)?;
-    std::fs::rename(tmp, path)?;
+    let bytes = postcard::to_allocvec(state).map_err(BenchError::Encode)?;
+    std::fs::write(&tmp, bytes).map_err(cache("writing", &tmp))?;
+    std::fs::rename(&tmp, path).map_err(cache("renaming into place", path))?;
     Ok(())
 }
 
