@@ -28,12 +28,12 @@ use std::path::{Path, PathBuf};
 use arrow::array::{BooleanArray, RecordBatch, StringArray};
 
 use crate::model::snapshot::StateSnapshot;
+use crate::store::schema::{boxes_schema, strain_schema};
 use crate::store::{read_state, read_table_checked, StoreError, CONTACTS_FILE, PARTICLES_FILE};
 use crate::study::analyze::{
     job_state_names, ANALYSIS_DIR, BOXES_FILE, REFERENCE_STATE, STRAIN_FILE,
 };
 use crate::study::ledger::{JobRecord, JobStatus};
-use crate::study::tables::{boxes_schema, strain_schema};
 use crate::study::Plan;
 use pvd::{timesteps, write_collection, PvdEntry};
 use state::{StateBoxes, BOXES_VTP, CONTACTS_VTP, CONTACT_POINTS_VTP, PARTICLES_VTP};

@@ -7,17 +7,15 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use arrow::array::RecordBatch;
-use arrow::datatypes::{DataType, Field, Schema};
+use arrow::datatypes::Schema;
 
 use super::tables::{malformed, mean_sem, write_reduced, FieldRow, ProfileKey, ReplicaProfiles};
 use super::{Component, FieldMethod, JobRecord, ReportError, Result};
 use crate::store::read_table_checked;
+use crate::store::schema::{
+    boxes_schema, select, strain_schema, ANALYSIS_DIR, BOXES_FILE, STRAIN_FILE,
+};
 use crate::store::table::{read_f64, read_i32, read_strings};
-
-/// Where a job keeps its analysis tables, relative to the job directory.
-const ANALYSIS_DIR: &str = "analysis";
-const BOXES_FILE: &str = "boxes.parquet";
-const STRAIN_FILE: &str = "strain.parquet";
 
 /// Relative tolerance (in box sides) on box bounds that must agree between replicas.
 const BOUNDS_TOLERANCE: f64 = 1e-9;
@@ -352,10 +350,6 @@ fn finish(k: Key, acc: Acc) -> FieldRow {
 // ------------------------------------------------------------------------------------------
 // Reading the per-job analysis tables
 
-fn plain(name: &str, data_type: DataType) -> Field {
-    Field::new(name, data_type, false)
-}
-
 const BOUND_COLUMNS: [&str; 6] = ["x0", "y0", "x1", "y1", "xc", "yc"];
 /// The stress columns of `boxes.parquet`, in the order of [`Component::STRESS`].
 const STRESS_COLUMNS: [&str; 5] = ["sxx", "syy", "sxy", "syx", "solid_fraction"];
@@ -364,35 +358,14 @@ const STRAIN_COLUMNS: [&str; 4] = ["uxx", "uyy", "uxy", "rotation"];
 
 /// The columns of `boxes.parquet` the reducer reads.
 fn boxes_expected() -> Schema {
-    let mut f = vec![
-        plain("state", DataType::Utf8),
-        plain("ix", DataType::Int32),
-        plain("iy", DataType::Int32),
-    ];
-    f.extend(BOUND_COLUMNS.iter().map(|n| plain(n, DataType::Float64)));
-    f.push(plain("n_particles", DataType::UInt32));
-    for n in STRESS_COLUMNS {
-        f.push(plain(n, DataType::Float64));
-    }
-    Schema::new(f)
+    let names = ["state", "ix", "iy"].into_iter().chain(BOUND_COLUMNS);
+    select(&boxes_schema(), names.chain(["n_particles"]).chain(STRESS_COLUMNS))
 }
 
 /// The columns of `strain.parquet` the reducer reads.
 fn strain_expected() -> Schema {
-    let mut f = vec![
-        plain("from_state", DataType::Utf8),
-        plain("to_state", DataType::Utf8),
-        plain("method", DataType::Utf8),
-        plain("ix", DataType::Int32),
-        plain("iy", DataType::Int32),
-    ];
-    f.extend(BOUND_COLUMNS.iter().map(|n| plain(n, DataType::Float64)));
-    f.push(plain("n_used", DataType::UInt32));
-    for n in STRAIN_COLUMNS {
-        f.push(plain(n, DataType::Float64));
-    }
-    f.push(plain("flag", DataType::Utf8));
-    Schema::new(f)
+    let names = ["from_state", "to_state", "method", "ix", "iy"].into_iter().chain(BOUND_COLUMNS);
+    select(&strain_schema(), names.chain(["n_used"]).chain(STRAIN_COLUMNS).chain(["flag"]))
 }
 
 fn bounds_at(columns: &[Vec<f64>], row: usize) -> Bounds {

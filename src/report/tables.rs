@@ -1,7 +1,7 @@
-//! The reduced tables in one place: their file names and layout, the row type [`FieldRow`] that
-//! the reducer, the summary, the RVE study and the figures share, the per-replica profiles the
-//! reducer hands the summary, the ensemble statistic [`mean_sem`], and writing and reading the
-//! tables (columns by name).
+//! The reduced tables: their layout (schemas and file names are in [`crate::store::schema`]),
+//! the row type [`FieldRow`] that the reducer, the summary, the RVE study and the figures share,
+//! the per-replica profiles the reducer hands the summary, the ensemble statistic
+//! [`mean_sem`], and writing and reading the tables (columns by name).
 //!
 //! # `fields.parquet`
 //!
@@ -34,22 +34,15 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use arrow::array::{ArrayRef, Float64Array, Int32Array, RecordBatch, StringArray, UInt32Array};
-use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
+use arrow::datatypes::SchemaRef;
 
 use super::dip::Profile;
 use super::{create_dir, Component, FieldMethod, ReportError, Result};
-use crate::store::schema::field;
+use crate::store::schema::{fields_schema, keys, profiles_schema};
 use crate::store::table::{read_f64, read_i32, read_opt_strings, read_strings, read_u32};
 use crate::store::{read_table_checked, write_batches_atomic};
 
-/// Folder of the reduced tables in an output directory.
-pub const REDUCED_DIR: &str = "reduced";
-/// File name of the per-box ensemble table.
-pub const FIELDS_FILE: &str = "fields.parquet";
-/// File name of the bottom-row ensemble table.
-pub const PROFILES_FILE: &str = "profiles.parquet";
-/// Version of the layout of the reduced tables and the summary.
-pub const REDUCED_FORMAT: u32 = 1;
+pub use crate::store::schema::{FIELDS_FILE, PROFILES_FILE, REDUCED_DIR, REDUCED_FORMAT};
 
 /// One row of `fields.parquet`.
 #[derive(Debug, Clone, PartialEq)]
@@ -117,10 +110,10 @@ fn table_metadata(used_ids: &[&str]) -> impl Fn(&str) -> BTreeMap<String, String
     let ids = serde_json::to_string(used_ids).expect("a list of strings serialises");
     move |table: &str| {
         BTreeMap::from([
-            ("sandpile.table".to_owned(), table.to_owned()),
-            ("sandpile.schema_version".to_owned(), REDUCED_FORMAT.to_string()),
-            ("sandpile.code_version".to_owned(), env!("CARGO_PKG_VERSION").to_owned()),
-            ("sandpile.jobs_used".to_owned(), ids.clone()),
+            (keys::TABLE.to_owned(), table.to_owned()),
+            (keys::SCHEMA_VERSION.to_owned(), REDUCED_FORMAT.to_string()),
+            (keys::CODE_VERSION.to_owned(), env!("CARGO_PKG_VERSION").to_owned()),
+            (keys::JOBS_USED.to_owned(), ids.clone()),
         ])
     }
 }
@@ -131,74 +124,6 @@ pub(crate) fn malformed(path: &Path, problem: impl Into<String>) -> ReportError 
 
 // ------------------------------------------------------------------------------------------
 // Writing and reading the reduced tables
-
-/// Columns shared by both reduced tables, before the box columns.
-fn key_fields() -> Vec<Field> {
-    vec![
-        field("group", DataType::Utf8, "1", "Manifest group."),
-        field(
-            "from_state",
-            DataType::Utf8,
-            "1",
-            "Stress: the state; strain: the state the increment starts from.",
-        ),
-        field(
-            "to_state",
-            DataType::Utf8,
-            "1",
-            "Strain: the state the increment ends in; null for stress.",
-        )
-        .with_nullable(true),
-        field("method", DataType::Utf8, "1", "stress, cambou, cundall, liao or derivative."),
-        field(
-            "component",
-            DataType::Utf8,
-            "1",
-            "uxx, uyy, uxy, rotation (strain, extension positive); sxx, syy, sxy, syx (stress \
-             in N/m, compression negative), solid_fraction.",
-        ),
-    ]
-}
-
-/// Statistics columns shared by both tables.
-fn stat_fields() -> Vec<Field> {
-    vec![
-        field(
-            "mean",
-            DataType::Float64,
-            "component",
-            "Mean over the replicas with a finite value; unit of the component (1, rad or N/m).",
-        ),
-        field("sem", DataType::Float64, "component", "Standard error sd/sqrt(n); NaN if n < 2."),
-        field("n", DataType::UInt32, "1", "Replicas contributing."),
-    ]
-}
-
-fn fields_schema() -> SchemaRef {
-    let mut f = key_fields();
-    f.push(field("ix", DataType::Int32, "1", "Box column; 0 is centred on the pile axis."));
-    f.push(field("iy", DataType::Int32, "1", "Box row; 0 sits on the floor top."));
-    f.push(field("x", DataType::Float64, "m", "Box centre x (pile axis at x = 0)."));
-    f.push(field("y", DataType::Float64, "m", "Box centre y."));
-    for (n, d) in [
-        ("x0", "Box left edge."),
-        ("y0", "Box bottom edge."),
-        ("x1", "Box right edge."),
-        ("y1", "Box top edge."),
-    ] {
-        f.push(field(n, DataType::Float64, "m", d));
-    }
-    f.extend(stat_fields());
-    Arc::new(Schema::new(f))
-}
-
-fn profiles_schema() -> SchemaRef {
-    let mut f = key_fields();
-    f.push(field("ix", DataType::Int32, "1", "Box column of the bottom row; 0 on the axis."));
-    f.push(field("x", DataType::Float64, "m", "Box centre x (pile axis at x = 0)."));
-    f.extend(stat_fields());
-    Arc::new(Schema::new(f))
-}
 
 fn key_columns<'a>(rows: impl Iterator<Item = &'a FieldRow> + Clone) -> Vec<ArrayRef> {
     let strings = |f: fn(&FieldRow) -> &str| -> ArrayRef {

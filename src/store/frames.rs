@@ -33,18 +33,17 @@ use arrow::array::{
     UInt64Array,
 };
 use arrow::buffer::OffsetBuffer;
-use arrow::datatypes::{DataType, Schema, SchemaRef};
+use arrow::datatypes::Schema;
 use parquet::arrow::ArrowWriter;
 
 use super::atomic::sync_dir;
 use super::atomic::write_atomic_with;
-use super::schema::{field, keys, list_item_field, SCHEMA_VERSION};
+use super::schema::{keys, list_item_field, SCHEMA_VERSION};
 use super::table::{read_table, write_batches_atomic, writer_properties};
 use super::{Result, StoreError};
 use crate::protocol::{Frame, FramePosition};
 
-/// The merged history of a job.
-pub const FRAMES_FILE: &str = "frames.parquet";
+pub use super::schema::{frames_schema, FRAMES_FILE};
 /// Folder of the parts while the job runs.
 pub const FRAME_PARTS_DIR: &str = ".frames";
 
@@ -60,48 +59,6 @@ const NEXT_FRAME_KEY: &str = "sandpile.frames_next";
 const MAX_ID_KEY: &str = "sandpile.frames_max_id";
 /// Part metadata: `segment:step` of the part's last frame.
 const LAST_KEY: &str = "sandpile.frames_last";
-
-/// Schema of `frames.parquet` (and of its parts).
-pub fn frames_schema() -> SchemaRef {
-    let f64_field = |name: &str, unit: &str, description: &str| {
-        field(name, DataType::Float64, unit, description)
-    };
-    let list = |name: &str, description: &str| {
-        field(name, DataType::List(list_item_field()), "m", description)
-    };
-    Arc::new(Schema::new(vec![
-        field("frame", DataType::UInt32, "1", "Frame index, 0, 1, 2, ... in the job's order."),
-        field(
-            "state",
-            DataType::Utf8,
-            "1",
-            "State the frame leads to: pre while pouring and settling, the relaxation target \
-             while ramping and relaxing.",
-        ),
-        field("phase", DataType::Utf8, "1", "pouring, settling, ramping or relaxing."),
-        field("step", DataType::UInt64, "1", "Time steps taken since the job began."),
-        f64_field("time", "s", "Simulated time (a relaxation restarts at the pre state's time)."),
-        f64_field("gravity", "m/s^2", "Magnitude of gravity, acting along -y."),
-        field("id", DataType::UInt32, "1", "Persistent particle id; rows of a frame sorted by id."),
-        field("fixed", DataType::Boolean, "1", "True for immovable floor particles."),
-        f64_field("x", "m", "Centre of mass x."),
-        f64_field("y", "m", "Centre of mass y."),
-        f64_field("theta", "rad", "Orientation, counter-clockwise, unwrapped."),
-        f64_field("vx", "m/s", "Velocity x."),
-        f64_field("vy", "m/s", "Velocity y."),
-        f64_field("omega", "rad/s", "Angular velocity, counter-clockwise."),
-        list(
-            "corners_x",
-            "Body-frame corner x (world = centre + R(theta) corner), counter-clockwise; on the \
-             particle's first row in the file only, empty after.",
-        ),
-        list(
-            "corners_y",
-            "Body-frame corner y, pairs with corners_x; on the particle's first row in the file \
-             only, empty after.",
-        ),
-    ]))
-}
 
 /// Frame rows not yet written, column by column.
 #[derive(Debug, Default)]

@@ -35,10 +35,7 @@ use super::table::{
 use super::{Result, StoreError};
 use crate::model::snapshot::{ContactTable, ParticleTable, StateSnapshot};
 
-/// File name of the particle table in a state directory.
-pub const PARTICLES_FILE: &str = "particles.parquet";
-/// File name of the contact table in a state directory.
-pub const CONTACTS_FILE: &str = "contacts.parquet";
+pub use super::schema::{CONTACTS_FILE, PARTICLES_FILE};
 
 /// Provenance of a recorded state, stored as Parquet metadata of both of its files.
 #[derive(Debug, Clone, Default, PartialEq)]

@@ -25,12 +25,7 @@ use crate::model::snapshot::StateSnapshot;
 use crate::protocol::JobSpec;
 use crate::store::{read_state, write_table_atomic, CONTACTS_FILE, PARTICLES_FILE};
 
-/// Folder of a job (or state directory) holding the analysis tables.
-pub const ANALYSIS_DIR: &str = "analysis";
-/// Box stresses of every state.
-pub const BOXES_FILE: &str = "boxes.parquet";
-/// Strains from the reference state to every other.
-pub const STRAIN_FILE: &str = "strain.parquet";
+pub use crate::store::schema::{ANALYSIS_DIR, BOXES_FILE, STRAIN_FILE};
 /// Name of the state strains start from.
 pub const REFERENCE_STATE: &str = "pre";
 

@@ -18,6 +18,7 @@ use crate::protocol::{
     run_job, Frame, FramePosition, JobControl, JobError, Progress, RecordedState, SinkError,
     StateSink,
 };
+use crate::store::schema::PARTICLE_STRESS_COLUMNS;
 use crate::store::{
     remove_stale_temporaries, write_state_with_columns, CheckpointStore, ExtraColumn,
     FrameRecorder, StateMeta,
@@ -205,20 +206,16 @@ impl StateSink for DirSink<'_> {
         let stress = crate::analysis::particle_stress(&state.snapshot).map_err(|source| {
             Error::AnalyseState { what: format!("state {}", state.name), source }
         })?;
-        let describe = "particle stress (1/A_p) Σ_c r^c_a f^c_b, r from the centre of mass to the \
-                        contact point, f the force on the particle; compression negative";
-        let columns = [
-            ("sxx", &stress.sxx),
-            ("sxy", &stress.sxy),
-            ("syx", &stress.syx),
-            ("syy", &stress.syy),
-        ]
-        .map(|(name, values)| ExtraColumn {
-            name,
-            values,
-            unit: "N/m",
-            description: describe,
-        });
+        let columns = [&stress.sxx, &stress.sxy, &stress.syx, &stress.syy]
+            .into_iter()
+            .zip(&PARTICLE_STRESS_COLUMNS)
+            .map(|(values, spec)| ExtraColumn {
+                name: spec.name,
+                values,
+                unit: spec.unit,
+                description: spec.description,
+            })
+            .collect::<Vec<_>>();
         write_state_with_columns(&dir, &state.snapshot, &meta, &columns)?;
         {
             let mut record = self.record.borrow_mut();
