@@ -2,6 +2,17 @@
 //! its cause included, and keeps the cause as its [`std::error::Error::source`] too.
 
 use std::error::Error;
+use std::path::PathBuf;
+
+/// An operating-system error while doing `op` ("creating", "listing", "writing", …) on `path`.
+#[derive(Debug, thiserror::Error)]
+#[error("{op} {}: {source}", path.display())]
+pub struct IoError {
+    pub op: &'static str,
+    pub path: PathBuf,
+    #[source]
+    pub source: std::io::Error,
+}
 
 /// `error` and its sources as one line, `outer: inner: …` (as `anyhow`'s `{:#}` prints an
 /// error chain), except that a source whose message the line already ends with is not

@@ -9,6 +9,7 @@ use super::lock::LockError;
 use super::manifest::ManifestError;
 use super::run::{SupersededResults, MAX_THREADS_PER_JOB};
 use crate::analysis::AnalysisError;
+use crate::error::IoError;
 use crate::report::ReportError;
 use crate::slurm::SlurmError;
 use crate::store::StoreError;
@@ -16,14 +17,8 @@ use crate::store::StoreError;
 /// Errors of the study layer.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// An operating-system error while doing `op` (creating, listing, writing, …) on `path`.
-    #[error("{op} {}: {source}", path.display())]
-    Io {
-        op: &'static str,
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Io(#[from] IoError),
     /// Renaming a directory failed.
     #[error("moving {} to {}: {source}", from.display(), to.display())]
     Move {
@@ -219,7 +214,7 @@ pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 impl Error {
     pub(crate) fn io(op: &'static str, path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Error::Io { op, path: path.into(), source }
+        Error::Io(IoError { op, path: path.into(), source })
     }
 
     /// An [`Error::Io`] maker for `map_err`.
