@@ -26,8 +26,8 @@ pub use grid::{BoxBounds, BoxIndex, GridSpec};
 pub use strain::derivative::{DerivativeScheme, DerivativeSpacing};
 pub use strain::{strain, Gradient, StrainAnalysis, StrainFlag, StrainMethod, StrainTable};
 pub use stress::{
-    bottom_row_vertical_force, box_stress, floor_vertical_force, particle_stress, BoxTable,
-    ParticleStress,
+    bottom_row_vertical_force, box_stress, box_stress_with, floor_vertical_force, particle_stress,
+    particle_stress_of, BoxTable, ParticleStress,
 };
 
 use crate::model::snapshot::StateSnapshot;

@@ -23,6 +23,10 @@
 //! (s − x_j) ⊗ f + (s − x_i) ⊗ (−f) = −l ⊗ f with the centre-to-centre branch vector
 //! l = x_j − x_i, so Σ_p A_p σ^p = −Σ_c l^c ⊗ f^c when both particles of every contact are in the
 //! table. (Repulsive forces point along l, so the right side is negative: compression.)
+//!
+//! The contact sums Σ_c r^c ⊗ f^c are made once per state, by [`particle_stress`]; box stress on
+//! any grid ([`box_stress_with`]) sums those same values, so a state's particle stress and its
+//! box stresses on several grids cost one pass over its contacts.
 
 use crate::analysis::grid::Binning;
 use crate::analysis::{check_columns, AnalysisError, GridSpec, IdIndex, NamedState};
@@ -41,6 +45,9 @@ pub struct ParticleStress {
     pub syx: Vec<f64>,
     /// (1/A_p) Σ_c r_y f_y.
     pub syy: Vec<f64>,
+    /// Σ_c r^c ⊗ f^c = A_p σ^p per particle row as [xx, xy, yx, yy], unrounded by the division:
+    /// what box stress sums.
+    moments: Vec<[f64; 4]>,
 }
 
 /// Box stresses of one or more states: the in-memory form of `boxes.parquet`, one entry per box
@@ -130,8 +137,13 @@ fn contact_moments(state: &StateSnapshot, index: &IdIndex) -> Vec<[f64; 4]> {
 ///
 /// Errors: duplicate particle ids, columns of unequal length.
 pub fn particle_stress(state: &StateSnapshot) -> Result<ParticleStress, AnalysisError> {
-    let named = NamedState { name: "", state };
+    particle_stress_of(NamedState { name: "", state })
+}
+
+/// [`particle_stress`] of a named state (errors name it).
+pub fn particle_stress_of(named: NamedState<'_>) -> Result<ParticleStress, AnalysisError> {
     check_columns(named)?;
+    let state = named.state;
     let index = IdIndex::new(&state.particles.id, named.name)?;
     let moments = contact_moments(state, &index);
     let mut out = ParticleStress::default();
@@ -141,6 +153,7 @@ pub fn particle_stress(state: &StateSnapshot) -> Result<ParticleStress, Analysis
         out.syx.push(m[2] / a);
         out.syy.push(m[3] / a);
     }
+    out.moments = moments;
     Ok(out)
 }
 
@@ -151,10 +164,33 @@ pub fn particle_stress(state: &StateSnapshot) -> Result<ParticleStress, Analysis
 /// Errors: an invalid grid, duplicate particle ids, columns of unequal length.
 pub fn box_stress(named: NamedState<'_>, grid: &GridSpec) -> Result<BoxTable, AnalysisError> {
     grid.validate()?;
+    box_stress_with(named, grid, &particle_stress_of(named)?)
+}
+
+/// [`box_stress`] from the state's particle stress `stress` ([`particle_stress_of`] of the
+/// same state), without going over the contacts again.
+///
+/// Errors: an invalid grid, columns of unequal length, or `stress` of another state (another
+/// particle count).
+pub fn box_stress_with(
+    named: NamedState<'_>,
+    grid: &GridSpec,
+    stress: &ParticleStress,
+) -> Result<BoxTable, AnalysisError> {
+    grid.validate()?;
     check_columns(named)?;
     let state = named.state;
-    let index = IdIndex::new(&state.particles.id, named.name)?;
-    let moments = contact_moments(state, &index);
+    let moments = &stress.moments;
+    if moments.len() != state.particles.len() {
+        return Err(AnalysisError::MalformedState {
+            state: named.name.to_owned(),
+            reason: format!(
+                "particle stress of {} particles for {} particles",
+                moments.len(),
+                state.particles.len()
+            ),
+        });
+    }
     let binning = Binning::particles(grid, &state.particles);
     let inv_area = 1.0 / grid.box_area();
     let mut t = BoxTable::default();

@@ -1,6 +1,7 @@
 //! RVE-size convergence (issue 13): the stored states re-analysed with boxes of side 8, 12 and
 //! 16 mean diameters, so that a reader sees which conclusions depend on the box size. No
-//! re-simulation: each used job's recorded states are read back and analysed again.
+//! re-simulation: each used job's recorded states are read back once, and analysed again on
+//! each grid from one particle stress per state.
 //!
 //! Per group and box side: the bottom-row σ_yy profile of the first recorded state ("pre"),
 //! the bottom-row u_yy profile of every strain method for the first increment (pre → the
@@ -22,7 +23,10 @@ use super::dip::{self, DipTest, Folded, Profile};
 use super::summary::{agreement, Eligibility, MethodAgreement, MIN_SOLID_FRACTION};
 use super::tables::{mean_sem, FieldRow};
 use super::{Component, FieldMethod, JobRecord};
-use crate::analysis::{box_stress, strain, AnalysisParams, NamedState};
+use crate::analysis::{
+    box_stress_with, particle_stress_of, strain, AnalysisParams, NamedState, ParticleStress,
+};
+use crate::model::snapshot::StateSnapshot;
 use crate::protocol::JobSpec;
 use crate::store::read_state;
 
@@ -98,18 +102,41 @@ fn first_states(job: &JobRecord) -> Option<(String, Option<String>)> {
     Some((first, job.states.get(1).map(|s| s.name.clone())))
 }
 
-/// Re-analyses one job at box side `side` (in diameters); `None` when a state cannot be read
-/// or analysed.
-fn analyse_job(job: &JobRecord, side: f64) -> Option<JobProfiles> {
+/// What the re-analysis of one job needs, read once for every box side: its first two states,
+/// the particle stress of the first, its mean diameter and floor top.
+struct JobStates<'a> {
+    job: &'a JobRecord,
+    from: String,
+    pre: StateSnapshot,
+    stress: ParticleStress,
+    post: Option<(String, StateSnapshot)>,
+    mean_diameter: f64,
+    floor_top: f64,
+}
+
+/// Reads the states of one job; `None` when one cannot be read or analysed.
+fn read_job_states(job: &JobRecord) -> Option<JobStates<'_>> {
     let (from, to) = first_states(job)?;
     let (pre, meta) = read_state(&job.dir.join(&from)).ok()?;
     let spec: JobSpec = serde_json::from_str(&meta.params_json).ok()?;
     let floor_top: f64 = meta.extra.get(FLOOR_TOP_KEY)?.parse().ok()?;
+    let stress = particle_stress_of(NamedState { name: &from, state: &pre }).ok()?;
+    let post = match to {
+        Some(to) => Some((to.clone(), read_state(&job.dir.join(&to)).ok()?.0)),
+        None => None,
+    };
+    let mean_diameter = spec.shapes.mean_diameter;
+    Some(JobStates { job, from, pre, stress, post, mean_diameter, floor_top })
+}
+
+/// Re-analyses one job at box side `side` (in diameters); `None` when it cannot be analysed.
+fn analyse_job(states: &JobStates<'_>, side: f64) -> Option<JobProfiles> {
+    let job = states.job;
     let params =
         AnalysisParams { box_side_diameters: side, ..job.analysis.clone().unwrap_or_default() };
-    let grid = params.grid(spec.shapes.mean_diameter, floor_top);
-    let named_pre = NamedState { name: &from, state: &pre };
-    let boxes = box_stress(named_pre, &grid).ok()?;
+    let grid = params.grid(states.mean_diameter, states.floor_top);
+    let named_pre = NamedState { name: &states.from, state: &states.pre };
+    let boxes = box_stress_with(named_pre, &grid, &states.stress).ok()?;
     let mut out = JobProfiles {
         seed: job.seed,
         syy: Profile::new(),
@@ -122,9 +149,8 @@ fn analyse_job(job: &JobRecord, side: f64) -> Option<JobProfiles> {
         out.solid.insert(boxes.ix[k], boxes.solid_fraction[k]);
         out.x.insert(boxes.ix[k], boxes.xc[k]);
     }
-    if let Some(to) = to {
-        let (post, _) = read_state(&job.dir.join(&to)).ok()?;
-        let named_post = NamedState { name: &to, state: &post };
+    if let Some((to, post)) = &states.post {
+        let named_post = NamedState { name: to, state: post };
         let t = strain(named_pre, named_post, &grid, &params).ok()?.table;
         for k in (0..t.len()).filter(|&k| t.iy[k] == 0 && t.flag[k].has_value()) {
             out.uyy.entry(t.method[k].into()).or_default().insert(t.ix[k], t.uyy[k]);
@@ -215,10 +241,11 @@ pub fn rve_convergence(used: &[&JobRecord]) -> Vec<RveGroup> {
     for name in names {
         let jobs: Vec<&JobRecord> = used.iter().filter(|j| j.group == name).copied().collect();
         let Some((from, to)) = jobs.first().and_then(|j| first_states(j)) else { continue };
+        let read: Vec<JobStates<'_>> = jobs.iter().filter_map(|j| read_job_states(j)).collect();
         let mut sides = Vec::new();
         for side in RVE_SIDES {
             let analysed: Vec<JobProfiles> =
-                jobs.iter().filter_map(|j| analyse_job(j, side)).collect();
+                read.iter().filter_map(|j| analyse_job(j, side)).collect();
             if analysed.is_empty() {
                 continue;
             }

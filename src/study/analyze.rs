@@ -3,8 +3,10 @@
 //!
 //! Runs at the end of every job, and again on demand (`study analyze`) on the stored states of
 //! a study or of any directory of states written by this tool, e.g. with another box size.
-//! Only stored files are read: the result is the same whether the states come from a live run
-//! or from disk, and the same states give the same bytes.
+//! A job hands over the states it recorded itself as it stored them, with the particle stress
+//! it computed for their files, instead of reading back the files it has just written; every
+//! other state (one recorded before a resume, or for `study analyze`) is read from disk. A
+//! stored state reads back bit for bit, so the same states give the same bytes either way.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -19,7 +21,10 @@ use super::lock::JobLock;
 use super::plan::{Plan, PlannedJob};
 use super::provenance::{now_rfc3339, CodeVersion};
 use super::tables::{boxes_batch, strain_batch, ANALYSIS_SCHEMA_VERSION};
-use crate::analysis::{box_stress, strain, AnalysisParams, BoxTable, NamedState, StrainTable};
+use crate::analysis::{
+    box_stress_with, particle_stress_of, strain, AnalysisParams, BoxTable, NamedState,
+    ParticleStress, StrainTable,
+};
 use crate::model::params::ShapeParams;
 use crate::model::snapshot::StateSnapshot;
 use crate::protocol::JobSpec;
@@ -33,13 +38,23 @@ fn named(s: &StoredState) -> NamedState<'_> {
     NamedState { name: &s.name, state: &s.snapshot }
 }
 
-/// One stored state.
+/// One stored state, with its particle stress (computed once, here or when it was recorded).
 #[derive(Debug, Clone)]
 pub struct StoredState {
     pub name: String,
     pub snapshot: StateSnapshot,
     /// Floor top in m.
     pub floor_top: f64,
+    pub stress: ParticleStress,
+}
+
+impl StoredState {
+    /// The state `name` with its particle stress (errors name the state).
+    pub fn new(name: String, snapshot: StateSnapshot, floor_top: f64) -> Result<Self> {
+        let stress = particle_stress_of(NamedState { name: &name, state: &snapshot })
+            .map_err(|source| Error::AnalyseState { what: format!("state {name}"), source })?;
+        Ok(StoredState { name, snapshot, floor_top, stress })
+    }
 }
 
 /// What an analysis wrote.
@@ -80,7 +95,7 @@ pub fn analyze_states(
     let mut boxes = BoxTable::default();
     for s in states {
         boxes.append(
-            box_stress(named(s), &grid).map_err(|source| Error::AnalyseState {
+            box_stress_with(named(s), &grid, &s.stress).map_err(|source| Error::AnalyseState {
                 what: format!("state {}", s.name),
                 source,
             })?,
@@ -148,7 +163,7 @@ pub fn read_stored_state(dir: &Path, name: Option<&str>) -> Result<StoredState> 
         None => fixed_top(&snapshot),
     };
     let name = name.map_or(meta.state, str::to_owned);
-    Ok(StoredState { name, snapshot, floor_top })
+    StoredState::new(name, snapshot, floor_top)
 }
 
 /// Highest vertex of the fixed particles (the floor top of this tool's floors), 0 without any.
@@ -165,17 +180,22 @@ fn fixed_top(s: &StateSnapshot) -> f64 {
     }
 }
 
-/// Analyses the stored states of a job into `job_dir/analysis` and returns the record for its
-/// `job.json`.
+/// Analyses the states of a job into `job_dir/analysis` and returns the record for its
+/// `job.json`: those in `recorded` (the states this process recorded and stored) as they are,
+/// the others read from their folders in `job_dir`.
 pub fn analyze_job(
     job: &PlannedJob,
     job_dir: &Path,
     params: &AnalysisParams,
+    mut recorded: Vec<StoredState>,
 ) -> Result<AnalysisRecord> {
     let clock = Instant::now();
     let states = job_state_names(&job.spec)
         .iter()
-        .map(|name| read_stored_state(&job_dir.join(name), Some(name)))
+        .map(|name| match recorded.iter().position(|s| s.name == *name) {
+            Some(k) => Ok(recorded.swap_remove(k)),
+            None => read_stored_state(&job_dir.join(name), Some(name)),
+        })
         .collect::<Result<Vec<_>>>()?;
     let mut extra = BTreeMap::new();
     extra.insert(keys::JOB_ID.to_owned(), job.id.clone());
@@ -244,7 +264,7 @@ fn analyze_one(job: &PlannedJob, dir: &Path, box_side_diameters: Option<f64>) ->
     if let Err(e) = params.validate() {
         return JobAnalysis::Failed(e.into());
     }
-    let result = analyze_job(job, dir, &params).and_then(|analysis| {
+    let result = analyze_job(job, dir, &params, Vec::new()).and_then(|analysis| {
         let mut record = record;
         record.analysis = Some(analysis.clone());
         record.write(dir)?;

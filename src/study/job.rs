@@ -6,7 +6,7 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-use super::analyze::{analyze_job, ANALYSIS_DIR};
+use super::analyze::{analyze_job, StoredState, ANALYSIS_DIR};
 use super::error::{Error, Result};
 use super::keys;
 use super::ledger::{Attempt, JobRecord, JobStatus, ProgressRecord, StageSeconds, StateRecord};
@@ -121,7 +121,7 @@ fn reanalyse(
     events(JobEvent::Analyzing);
     let clock = Instant::now();
     let analysis = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        analyze_job(job, dir, &job.analysis)
+        analyze_job(job, dir, &job.analysis, Vec::new())
     }));
     let wall_seconds = clock.elapsed().as_secs_f64();
     let analysis = match analysis {
@@ -184,6 +184,8 @@ struct DirSink<'a> {
     events: &'a dyn Fn(JobEvent),
     /// History frames, once the job has begun recording them.
     frames: Option<FrameRecorder>,
+    /// The states stored so far, for the analysis.
+    recorded: Vec<StoredState>,
 }
 
 impl StateSink for DirSink<'_> {
@@ -202,10 +204,10 @@ impl StateSink for DirSink<'_> {
         meta.extra.insert(keys::SEED.into(), self.job.spec.seed.to_string());
         meta.extra.insert(keys::FLOOR_TOP.into(), format!("{:?}", state.floor_top));
         meta.extra.insert(keys::REMOVED.into(), state.removed.to_string());
-        // Particle stress σ^p = (1/A_p) Σ_c r^c ⊗ f^c (SPEC §7) as extra particle columns.
-        let stress = crate::analysis::particle_stress(&state.snapshot).map_err(|source| {
-            Error::AnalyseState { what: format!("state {}", state.name), source }
-        })?;
+        // Particle stress σ^p = (1/A_p) Σ_c r^c ⊗ f^c (SPEC §7) as extra particle columns,
+        // computed once: the analysis takes it over with the state.
+        let stored = StoredState::new(state.name.clone(), state.snapshot.clone(), state.floor_top)?;
+        let stress = &stored.stress;
         let columns = [&stress.sxx, &stress.sxy, &stress.syx, &stress.syy]
             .into_iter()
             .zip(&PARTICLE_STRESS_COLUMNS)
@@ -217,6 +219,8 @@ impl StateSink for DirSink<'_> {
             })
             .collect::<Vec<_>>();
         write_state_with_columns(&dir, &state.snapshot, &meta, &columns)?;
+        self.recorded.retain(|s| s.name != state.name);
+        self.recorded.push(stored);
         {
             let mut record = self.record.borrow_mut();
             record.set_state(StateRecord::of(state));
@@ -371,6 +375,7 @@ fn run_locked(
         output_seconds: &output_seconds,
         events,
         frames: None,
+        recorded: Vec::new(),
     };
     let mut progress = |p: &Progress| {
         let mut r = record.borrow_mut();
@@ -410,6 +415,7 @@ fn run_locked(
             },
         )
     }));
+    let recorded = std::mem::take(&mut sink.recorded);
     let mut record = record.into_inner();
     let attempt_index = record.attempts.len() - 1;
     record.attempts[attempt_index].warnings.extend(job_warnings.into_inner());
@@ -457,7 +463,7 @@ fn run_locked(
     events(JobEvent::Analyzing);
     let clock = Instant::now();
     let analysis = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        analyze_job(job, dir, &job.analysis)
+        analyze_job(job, dir, &job.analysis, recorded)
     }));
     let analysis_seconds = clock.elapsed().as_secs_f64();
     let mut stages = StageSeconds::from_engine(&out.stage_times);

@@ -11,9 +11,10 @@
 #![allow(clippy::disallowed_methods)]
 
 use sandpile::analysis::{
-    bottom_row_vertical_force, box_stress, floor_vertical_force, particle_stress, strain,
-    AnalysisParams, BoxIndex, BoxTable, DerivativeScheme, DerivativeSpacing, Gradient, GridSpec,
-    NamedState, StrainAnalysis, StrainFlag, StrainMethod, StrainTable,
+    bottom_row_vertical_force, box_stress, box_stress_with, floor_vertical_force, particle_stress,
+    particle_stress_of, strain, AnalysisParams, BoxIndex, BoxTable, DerivativeScheme,
+    DerivativeSpacing, Gradient, GridSpec, NamedState, StrainAnalysis, StrainFlag, StrainMethod,
+    StrainTable,
 };
 use sandpile::math::{perp, vec2, Vec2};
 use sandpile::model::rng::SimRng;
@@ -881,6 +882,38 @@ fn analysis_is_deterministic_and_rows_are_ordered() {
     let named = NamedState { name: "pre", state: &pre };
     let boxes = box_stress(named, &grid()).unwrap();
     assert_eq!(bits_of_boxes(&boxes), bits_of_boxes(&box_stress(named, &grid()).unwrap()));
+    // Box stress from the particle stress computed once gives the same bits, on every grid.
+    let stress = particle_stress_of(named).unwrap();
+    assert_eq!(
+        bits_of_boxes(&boxes),
+        bits_of_boxes(&box_stress_with(named, &grid(), &stress).unwrap())
+    );
+    let coarse = GridSpec { side: 2.0 * grid().side, stride: 2.0 * grid().stride, ..grid() };
+    assert_eq!(
+        bits_of_boxes(&box_stress(named, &coarse).unwrap()),
+        bits_of_boxes(&box_stress_with(named, &coarse, &stress).unwrap())
+    );
+    // A particle stress of another state (another particle count) is refused.
+    let mut fewer = pre.clone();
+    fewer.contacts = ContactTable::default();
+    let rows = fewer.particles.len() - 1;
+    let keep = |v: &mut Vec<f64>| v.truncate(rows);
+    let p = &mut fewer.particles;
+    p.id.truncate(rows);
+    p.fixed.truncate(rows);
+    for v in [&mut p.x, &mut p.y, &mut p.theta, &mut p.vx, &mut p.vy, &mut p.omega] {
+        keep(v);
+    }
+    for v in [&mut p.area, &mut p.mass, &mut p.inertia] {
+        keep(v);
+    }
+    let end = p.vertex_offsets[rows] as usize;
+    p.vertex_offsets.truncate(rows + 1);
+    p.vertices_x.truncate(end);
+    p.vertices_y.truncate(end);
+    let fewer = NamedState { name: "fewer", state: &fewer };
+    assert!(box_stress_with(fewer, &grid(), &particle_stress_of(fewer).unwrap()).is_ok());
+    assert!(box_stress_with(fewer, &grid(), &stress).is_err());
 
     // Boxes: strictly increasing (iy, ix). Strain: the same boxes for each method, methods in
     // the order of the parameters.
