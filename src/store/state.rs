@@ -25,10 +25,10 @@ use arrow::array::{
     ArrayRef, AsArray, BooleanArray, Float64Array, ListArray, RecordBatch, UInt32Array,
 };
 use arrow::buffer::OffsetBuffer;
-use arrow::datatypes::Float64Type;
+use arrow::datatypes::{Field, Float64Type, Schema};
 
 use super::atomic::write_atomic;
-use super::schema::{self, keys, SCHEMA_VERSION};
+use super::schema::{self, keys, ColumnSpec, SCHEMA_VERSION};
 use super::table::{
     self, column, encode_parquet, read_f64, read_u32, type_error, write_batches_atomic,
 };
@@ -208,6 +208,20 @@ pub fn write_state_with_columns(
 /// Reads the state in `dir`, validating both files' columns, types and metadata, and that the
 /// contacts file belongs to the particles file.
 pub fn read_state(dir: &Path) -> Result<(StateSnapshot, StateMeta)> {
+    read_state_with_columns(dir, &[]).map(|(snap, meta, _)| (snap, meta))
+}
+
+/// Values of the extra particle columns asked of [`read_state_with_columns`], in the order
+/// asked; `None` for a column the file lacks.
+pub type ExtraValues = Vec<Option<Vec<f64>>>;
+
+/// [`read_state`], and the extra Float64 particle columns `extra` (e.g.
+/// [`schema::PARTICLE_STRESS_COLUMNS`], as [`write_state_with_columns`] writes them), one value
+/// per particle row; `None` for a column the file lacks.
+pub fn read_state_with_columns(
+    dir: &Path,
+    extra: &[ColumnSpec],
+) -> Result<(StateSnapshot, StateMeta, ExtraValues)> {
     let particles_path = dir.join(PARTICLES_FILE);
     let contacts_path = dir.join(CONTACTS_FILE);
 
@@ -217,8 +231,14 @@ pub fn read_state(dir: &Path) -> Result<(StateSnapshot, StateMeta)> {
     std::io::copy(&mut file, &mut hasher)
         .map_err(|e| StoreError::io("reading", &particles_path, e))?;
     let digest = hasher.finalize().to_hex().to_string();
-    let particles =
-        table::read_table_checked_from(&particles_path, file, &schema::particles_schema())?;
+    let particles = table::read_table_from(&particles_path, file)?;
+    let found = particles.batch.schema();
+    let present: Vec<&ColumnSpec> =
+        extra.iter().filter(|c| found.column_with_name(c.name).is_some()).collect();
+    let mut expected: Vec<Field> =
+        schema::particles_schema().fields().iter().map(|f| f.as_ref().clone()).collect();
+    expected.extend(present.iter().map(|c| c.field()));
+    let particles = table::check_table(&particles_path, particles, &Schema::new(expected))?;
     let contacts = table::read_table_checked(&contacts_path, &schema::contacts_schema())?;
 
     check_table_key(&particles_path, &particles.metadata, "particles")?;
@@ -267,7 +287,14 @@ pub fn read_state(dir: &Path) -> Result<(StateSnapshot, StateMeta)> {
         particles: particles_from_batch(&particles_path, &particles.batch)?,
         contacts: contacts_from_batch(&contacts_path, &contacts.batch)?,
     };
-    Ok((snap, meta))
+    let columns = extra
+        .iter()
+        .map(|c| match present.iter().any(|p| p.name == c.name) {
+            true => read_f64(&particles_path, &particles.batch, c.name).map(Some),
+            false => Ok(None),
+        })
+        .collect::<Result<_>>()?;
+    Ok((snap, meta, columns))
 }
 
 fn check_table_key(path: &Path, metadata: &BTreeMap<String, String>, want: &str) -> Result<()> {

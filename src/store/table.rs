@@ -158,7 +158,11 @@ pub fn read_table_checked(path: &Path, expected: &Schema) -> Result<Table> {
 
 /// [`read_table_checked`] on an already opened file.
 pub(crate) fn read_table_checked_from(path: &Path, file: File, expected: &Schema) -> Result<Table> {
-    let table = read_table_from(path, file)?;
+    check_table(path, read_table_from(path, file)?, expected)
+}
+
+/// The check of [`read_table_checked`] on a table read from `path`.
+pub(crate) fn check_table(path: &Path, table: Table, expected: &Schema) -> Result<Table> {
     let indices = validate_schema(path, &table.batch.schema(), expected)?;
     let batch = table.batch.project(&indices).map_err(|e| StoreError::arrow(path, e))?;
     for (field, column) in expected.fields().iter().zip(batch.columns()) {

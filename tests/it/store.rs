@@ -239,6 +239,37 @@ fn store_state_round_trip_is_bit_identical() {
     assert!(snap.particles.vertex_offsets.windows(2).all(|w| (6..=8).contains(&(w[1] - w[0]))));
 }
 
+/// The particle-stress columns `study run` adds read back by name, bit for bit; a column the
+/// file lacks reads as `None`.
+#[test]
+fn store_extra_particle_columns_read_back_by_name() {
+    use sandpile::store::schema::PARTICLE_STRESS_COLUMNS;
+    use sandpile::store::state::read_state_with_columns;
+    use sandpile::store::{write_state_with_columns, ExtraColumn};
+    let snap = random_snapshot(3, 50);
+    let meta = meta_for(&snap);
+    let values: Vec<Vec<f64>> =
+        (0..3).map(|k| (0..50).map(|r| (r * 7 + k) as f64 * -0.1).collect()).collect();
+    let columns: Vec<ExtraColumn<'_>> = PARTICLE_STRESS_COLUMNS[..3]
+        .iter()
+        .zip(&values)
+        .map(|(c, v)| ExtraColumn {
+            name: c.name,
+            values: v,
+            unit: c.unit,
+            description: c.description,
+        })
+        .collect();
+    let dir = tempfile::tempdir().unwrap();
+    write_state_with_columns(dir.path(), &snap, &meta, &columns).unwrap();
+    let (back, _, extra) = read_state_with_columns(dir.path(), &PARTICLE_STRESS_COLUMNS).unwrap();
+    assert_bit_identical(&snap, &back);
+    for k in 0..3 {
+        assert_eq!(bits(extra[k].as_deref().unwrap()), bits(&values[k]));
+    }
+    assert!(extra[3].is_none(), "syy was not written");
+}
+
 #[test]
 fn store_empty_state_round_trips() {
     let dir = tempfile::tempdir().unwrap();

@@ -12,6 +12,8 @@ use crate::report::summary::{Eligibility, GroupSummary};
 use crate::report::tables::FieldRow;
 use crate::report::{Component, FieldMethod, ReportError, Result};
 use crate::store::read_state;
+use crate::store::schema::PARTICLE_STRESS_COLUMNS;
+use crate::store::state::read_state_with_columns;
 
 // ------------------------------------------------------------------------------------------
 // Strain profiles (Figs. 6, 7)
@@ -292,14 +294,23 @@ impl Pile {
 }
 
 pub(super) fn pile(state_dir: &Path) -> Result<Pile> {
-    let (snap, _meta) = read_state(state_dir)?;
-    let stress = particle_stress(&snap).map_err(|source| ReportError::Analysis {
-        what: format!("particle stress of {}", state_dir.display()),
-        source,
-    })?;
+    // σ^p_xx and σ^p_yy as the study stored them with the state; computed for a state stored
+    // without them.
+    let columns = [PARTICLE_STRESS_COLUMNS[0], PARTICLE_STRESS_COLUMNS[3]];
+    let (snap, _meta, stored) = read_state_with_columns(state_dir, &columns)?;
+    let (sxx, syy) = match <[Option<Vec<f64>>; 2]>::try_from(stored) {
+        Ok([Some(sxx), Some(syy)]) => (sxx, syy),
+        _ => {
+            let stress = particle_stress(&snap).map_err(|source| ReportError::Analysis {
+                what: format!("particle stress of {}", state_dir.display()),
+                source,
+            })?;
+            (stress.sxx, stress.syy)
+        }
+    };
     let p = &snap.particles;
     let c = &snap.contacts;
-    let pressure: Vec<f64> = (0..p.len()).map(|k| -0.5 * (stress.sxx[k] + stress.syy[k])).collect();
+    let pressure: Vec<f64> = (0..p.len()).map(|k| -0.5 * (sxx[k] + syy[k])).collect();
     let movable: Vec<usize> = (0..p.len()).filter(|&k| !p.fixed[k]).collect();
     let moving_pressure: Vec<f64> = movable.iter().map(|&k| pressure[k]).collect();
     let hi = quantile(&moving_pressure, PRESSURE_QUANTILE);
