@@ -6,11 +6,9 @@ use std::process::ExitStatus;
 
 use super::ledger::RECORD_FORMAT;
 use super::lock::LockError;
-use super::manifest::ManifestError;
 use super::run::{SupersededResults, MAX_THREADS_PER_JOB};
 use crate::analysis::AnalysisError;
 use crate::error::IoError;
-use crate::report::ReportError;
 use crate::slurm::SlurmError;
 use crate::store::StoreError;
 
@@ -180,13 +178,9 @@ pub enum Error {
     },
     // The errors of other modules, boxed to keep `Result`s small.
     #[error(transparent)]
-    Manifest(Box<ManifestError>),
-    #[error(transparent)]
     Lock(Box<LockError>),
     #[error(transparent)]
     Store(Box<StoreError>),
-    #[error(transparent)]
-    Report(Box<ReportError>),
     #[error(transparent)]
     Slurm(Box<SlurmError>),
 }
@@ -201,13 +195,7 @@ macro_rules! from_boxed {
     };
 }
 
-from_boxed!(
-    Manifest(ManifestError),
-    Lock(LockError),
-    Store(StoreError),
-    Report(ReportError),
-    Slurm(SlurmError),
-);
+from_boxed!(Lock(LockError), Store(StoreError), Slurm(SlurmError));
 
 /// Result of the study layer.
 pub type Result<T, E = Error> = std::result::Result<T, E>;
