@@ -3,33 +3,34 @@
 //!
 //! Runs at the end of every job, and again on demand (`study analyze`) on the stored states of
 //! a study or of any directory of states written by this tool, e.g. with another box size.
-//! Only stored files are read: the result is the same whether the states come from a live run
-//! or from disk, and the same states give the same bytes.
+//! A job hands over the states it recorded itself as it stored them, with the particle stress
+//! it computed for their files, instead of reading back the files it has just written; every
+//! other state (one recorded before a resume, or for `study analyze`) is read from disk. A
+//! stored state reads back bit for bit, so the same states give the same bytes either way.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use anyhow::{bail, Context};
+use arrow::array::RecordBatch;
 
+use super::error::{Error, Result};
 use super::keys;
 use super::ledger::{AnalysisRecord, JobRecord, JobStatus};
 use super::lock::JobLock;
 use super::plan::{Plan, PlannedJob};
 use super::provenance::{now_rfc3339, CodeVersion};
 use super::tables::{boxes_batch, strain_batch, ANALYSIS_SCHEMA_VERSION};
-use crate::analysis::{box_stress, strain, AnalysisParams, BoxTable, NamedState, StrainTable};
+use crate::analysis::{
+    box_stress_with, particle_stress_of, strain, AnalysisParams, BoxTable, NamedState,
+    ParticleStress, StrainTable,
+};
 use crate::model::params::ShapeParams;
 use crate::model::snapshot::StateSnapshot;
 use crate::protocol::JobSpec;
 use crate::store::{read_state, write_table_atomic, CONTACTS_FILE, PARTICLES_FILE};
 
-/// Folder of a job (or state directory) holding the analysis tables.
-pub const ANALYSIS_DIR: &str = "analysis";
-/// Box stresses of every state.
-pub const BOXES_FILE: &str = "boxes.parquet";
-/// Strains from the reference state to every other.
-pub const STRAIN_FILE: &str = "strain.parquet";
+pub use crate::store::schema::{ANALYSIS_DIR, BOXES_FILE, STRAIN_FILE};
 /// Name of the state strains start from.
 pub const REFERENCE_STATE: &str = "pre";
 
@@ -37,13 +38,23 @@ fn named(s: &StoredState) -> NamedState<'_> {
     NamedState { name: &s.name, state: &s.snapshot }
 }
 
-/// One stored state.
+/// One stored state, with its particle stress (computed once, here or when it was recorded).
 #[derive(Debug, Clone)]
 pub struct StoredState {
     pub name: String,
     pub snapshot: StateSnapshot,
     /// Floor top in m.
     pub floor_top: f64,
+    pub stress: ParticleStress,
+}
+
+impl StoredState {
+    /// The state `name` with its particle stress (errors name the state).
+    pub fn new(name: String, snapshot: StateSnapshot, floor_top: f64) -> Result<Self> {
+        let stress = particle_stress_of(NamedState { name: &name, state: &snapshot })
+            .map_err(|source| Error::AnalyseState { what: format!("state {name}"), source })?;
+        Ok(StoredState { name, snapshot, floor_top, stress })
+    }
 }
 
 /// What an analysis wrote.
@@ -66,14 +77,14 @@ pub fn analyze_states(
     mean_diameter: f64,
     params: &AnalysisParams,
     extra: &BTreeMap<String, String>,
-) -> anyhow::Result<AnalysisSummary> {
-    let Some(first) = states.first() else { bail!("no states to analyse") };
+) -> Result<AnalysisSummary> {
+    let Some(first) = states.first() else { return Err(Error::NoStates) };
     let reference = match from {
         Some(name) => Some(
             states
                 .iter()
                 .find(|s| s.name == name)
-                .with_context(|| format!("no state named {name:?} to compute strains from"))?,
+                .ok_or_else(|| Error::NoReferenceState { name: name.to_owned() })?,
         ),
         None => None,
     };
@@ -83,33 +94,46 @@ pub fn analyze_states(
 
     let mut boxes = BoxTable::default();
     for s in states {
-        boxes.append(box_stress(named(s), &grid).with_context(|| format!("state {}", s.name))?);
+        boxes.append(
+            box_stress_with(named(s), &grid, &s.stress).map_err(|source| Error::AnalyseState {
+                what: format!("state {}", s.name),
+                source,
+            })?,
+        );
     }
     let mut strains = StrainTable::default();
     if let Some(pre) = reference {
         for post in states.iter().filter(|s| s.name != pre.name) {
-            let result = strain(named(pre), named(post), &grid, params)
-                .with_context(|| format!("strain {} → {}", pre.name, post.name))?;
+            let result = strain(named(pre), named(post), &grid, params).map_err(|source| {
+                Error::AnalyseState {
+                    what: format!("strain {} → {}", pre.name, post.name), source
+                }
+            })?;
             strains.append(result.table);
         }
     }
 
     let mut meta = extra.clone();
-    meta.insert(keys::ANALYSIS_PARAMS.into(), serde_json::to_string(params)?);
+    let params_json = serde_json::to_string(params)
+        .map_err(|source| Error::EncodeJson { what: "the analysis settings", source })?;
+    meta.insert(keys::ANALYSIS_PARAMS.into(), params_json);
     meta.insert(keys::BOX_SIDE.into(), format!("{:?}", grid.side));
     meta.insert(keys::BOX_STRIDE.into(), format!("{:?}", grid.stride));
     meta.insert(keys::FLOOR_TOP.into(), format!("{floor_top:?}"));
     meta.insert(keys::CODE_VERSION.into(), CodeVersion::current().label());
     meta.insert(keys::ANALYSIS_SCHEMA_VERSION.into(), ANALYSIS_SCHEMA_VERSION.to_string());
 
-    std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
-    let write = |file: &str, table: &str, batch: arrow::array::RecordBatch| {
+    std::fs::create_dir_all(out_dir).map_err(Error::io_at("creating", out_dir))?;
+    let write = |file: &str, table: &str, batch: arrow::error::Result<RecordBatch>| {
+        let path = out_dir.join(file);
+        let batch = batch.map_err(|source| Error::BuildTable { path: path.clone(), source })?;
         let mut meta = meta.clone();
         meta.insert(keys::TABLE.into(), table.into());
-        write_table_atomic(&out_dir.join(file), &batch, &meta)
+        write_table_atomic(&path, &batch, &meta)?;
+        Ok::<_, Error>(())
     };
-    write(BOXES_FILE, "boxes", boxes_batch(&boxes)?)?;
-    write(STRAIN_FILE, "strain", strain_batch(&strains)?)?;
+    write(BOXES_FILE, "boxes", boxes_batch(&boxes))?;
+    write(STRAIN_FILE, "strain", strain_batch(&strains))?;
     Ok(AnalysisSummary {
         dir: out_dir.to_owned(),
         states: states.iter().map(|s| s.name.clone()).collect(),
@@ -128,16 +152,18 @@ pub fn job_state_names(spec: &JobSpec) -> Vec<String> {
 
 /// Reads one stored state; the floor top comes from its metadata, else from the top of its
 /// fixed particles.
-pub fn read_stored_state(dir: &Path, name: Option<&str>) -> anyhow::Result<StoredState> {
+pub fn read_stored_state(dir: &Path, name: Option<&str>) -> Result<StoredState> {
     let (snapshot, meta) = read_state(dir)?;
     let floor_top = match meta.extra.get(keys::FLOOR_TOP) {
-        Some(text) => text
-            .parse::<f64>()
-            .with_context(|| format!("{}: bad {} {text:?}", dir.display(), keys::FLOOR_TOP))?,
+        Some(text) => text.parse::<f64>().map_err(|source| Error::FloorTop {
+            dir: dir.to_owned(),
+            text: text.clone(),
+            source,
+        })?,
         None => fixed_top(&snapshot),
     };
     let name = name.map_or(meta.state, str::to_owned);
-    Ok(StoredState { name, snapshot, floor_top })
+    StoredState::new(name, snapshot, floor_top)
 }
 
 /// Highest vertex of the fixed particles (the floor top of this tool's floors), 0 without any.
@@ -154,18 +180,23 @@ fn fixed_top(s: &StateSnapshot) -> f64 {
     }
 }
 
-/// Analyses the stored states of a job into `job_dir/analysis` and returns the record for its
-/// `job.json`.
+/// Analyses the states of a job into `job_dir/analysis` and returns the record for its
+/// `job.json`: those in `recorded` (the states this process recorded and stored) as they are,
+/// the others read from their folders in `job_dir`.
 pub fn analyze_job(
     job: &PlannedJob,
     job_dir: &Path,
     params: &AnalysisParams,
-) -> anyhow::Result<AnalysisRecord> {
+    mut recorded: Vec<StoredState>,
+) -> Result<AnalysisRecord> {
     let clock = Instant::now();
     let states = job_state_names(&job.spec)
         .iter()
-        .map(|name| read_stored_state(&job_dir.join(name), Some(name)))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+        .map(|name| match recorded.iter().position(|s| s.name == *name) {
+            Some(k) => Ok(recorded.swap_remove(k)),
+            None => read_stored_state(&job_dir.join(name), Some(name)),
+        })
+        .collect::<Result<Vec<_>>>()?;
     let mut extra = BTreeMap::new();
     extra.insert(keys::JOB_ID.to_owned(), job.id.clone());
     extra.insert(keys::PARAMS.to_owned(), job.spec_json());
@@ -194,7 +225,7 @@ pub enum JobAnalysis {
     Done(AnalysisRecord),
     /// Not done yet, or locked by a running process.
     Skipped(String),
-    Failed(anyhow::Error),
+    Failed(Error),
 }
 
 /// `study analyze <manifest>`: recomputes the analysis of every done job of the plan (the
@@ -233,7 +264,7 @@ fn analyze_one(job: &PlannedJob, dir: &Path, box_side_diameters: Option<f64>) ->
     if let Err(e) = params.validate() {
         return JobAnalysis::Failed(e.into());
     }
-    let result = analyze_job(job, dir, &params).and_then(|analysis| {
+    let result = analyze_job(job, dir, &params, Vec::new()).and_then(|analysis| {
         let mut record = record;
         record.analysis = Some(analysis.clone());
         record.write(dir)?;
@@ -256,14 +287,14 @@ pub fn analyze_directory(
     dir: &Path,
     box_side_diameters: Option<f64>,
     from: Option<&str>,
-) -> anyhow::Result<AnalysisSummary> {
+) -> Result<AnalysisSummary> {
     let is_state = |d: &Path| d.join(PARTICLES_FILE).is_file() && d.join(CONTACTS_FILE).is_file();
     let mut states = Vec::new();
     if is_state(dir) {
         states.push(read_stored_state(dir, None)?);
     } else {
         let mut subdirs: Vec<PathBuf> = std::fs::read_dir(dir)
-            .with_context(|| format!("listing {}", dir.display()))?
+            .map_err(Error::io_at("listing", dir))?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.is_dir() && is_state(p))
             .collect();
@@ -274,11 +305,7 @@ pub fn analyze_directory(
         }
     }
     if states.is_empty() {
-        bail!(
-            "{} holds no state: expected {PARTICLES_FILE} and {CONTACTS_FILE} in it or in its \
-             subdirectories",
-            dir.display()
-        );
+        return Err(Error::NoStatesIn { dir: dir.to_owned() });
     }
     // The reference state first, the others by name.
     states.sort_by_key(|s| (s.name != from.unwrap_or(REFERENCE_STATE), s.name.clone()));
@@ -356,6 +383,6 @@ pub fn describe_job_analysis(a: &JobAnalysis) -> String {
             r.box_rows, r.strain_rows, r.box_side, r.seconds
         ),
         JobAnalysis::Skipped(why) => format!("skipped: {why}"),
-        JobAnalysis::Failed(e) => format!("FAILED: {e:#}"),
+        JobAnalysis::Failed(e) => format!("FAILED: {}", crate::error::chain(e)),
     }
 }
