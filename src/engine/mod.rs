@@ -26,7 +26,6 @@ pub mod gear;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{self, Overlap, SupportHint};
@@ -169,20 +168,34 @@ pub struct Simulation {
 /// Chunk of items handed to one rayon task for a loop over `len` items. Results never depend
 /// on it: every item writes only its own slots.
 fn chunk_len(len: usize, threads: usize) -> usize {
-    (len / (4 * threads.max(1))).clamp(64, 4096)
+    (len / (16 * threads.max(1))).clamp(64, 4096)
 }
 
 /// Runs `body` on every piece: in parallel on `pool`, or in order on this thread without one
-/// (rayon's iterators would otherwise run on its global pool).
+/// (rayon's iterators would otherwise run on its global pool). Of T threads, thread t always
+/// runs the t-th of T runs of consecutive pieces, so the rows or pairs a thread wrote in one
+/// step are its own again in the next and stay in its core's cache (handed out as threads
+/// became free, they moved between cores every step: 1.45× instead of 1.5–1.6× on two
+/// threads at N = 6500).
 fn for_each_piece<P: Send>(
     pool: Option<&rayon::ThreadPool>,
     pieces: Vec<P>,
     body: impl Fn(P) + Sync + Send,
 ) {
-    match pool {
-        Some(pool) => pool.install(|| pieces.into_par_iter().for_each(body)),
-        None => pieces.into_iter().for_each(body),
+    let Some(pool) = pool else {
+        return pieces.into_iter().for_each(body);
+    };
+    let threads = pool.current_num_threads().max(1);
+    let count = pieces.len().max(1);
+    let mut runs: Vec<std::sync::Mutex<Vec<P>>> =
+        (0..threads).map(|_| std::sync::Mutex::new(Vec::new())).collect();
+    for (k, piece) in pieces.into_iter().enumerate() {
+        runs[k * threads / count].get_mut().expect("not poisoned").push(piece);
     }
+    pool.broadcast(|ctx| {
+        let mine = std::mem::take(&mut *runs[ctx.index()].lock().expect("not poisoned"));
+        mine.into_iter().for_each(&body);
+    });
 }
 
 /// The six Gear arrays cut into pieces of `chunk` rows: (first row, the six row slices).
@@ -965,6 +978,25 @@ mod tests {
         let seen = seen.into_inner().unwrap();
         assert_eq!(seen.iter().map(|s| s.0).collect::<Vec<_>>(), (0..64).collect::<Vec<_>>());
         assert!(seen.iter().all(|s| s.1 == me));
+    }
+
+    #[test]
+    fn with_a_pool_every_piece_runs_once_on_the_same_thread_every_time() {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let run = || {
+            let seen = std::sync::Mutex::new(Vec::new());
+            for_each_piece(Some(&pool), (0..10).collect(), |k: usize| {
+                seen.lock().unwrap().push((k, rayon::current_thread_index().unwrap()));
+            });
+            let mut seen = seen.into_inner().unwrap();
+            seen.sort();
+            seen
+        };
+        let first = run();
+        assert_eq!(first.iter().map(|s| s.0).collect::<Vec<_>>(), (0..10).collect::<Vec<_>>());
+        // Consecutive runs of pieces per thread: 0–4 on thread 0, 5–9 on thread 1.
+        assert!(first.iter().all(|&(k, t)| t == k * 2 / 10), "{first:?}");
+        assert_eq!(run(), first);
     }
 
     #[test]
