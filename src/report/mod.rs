@@ -39,6 +39,7 @@
 
 pub mod colour;
 pub mod dip;
+pub mod eligibility;
 pub mod figures;
 pub mod reduce;
 #[allow(clippy::module_inception)]

@@ -8,7 +8,7 @@
 //! next recorded state), each as ensemble mean ± standard error over the jobs (as in
 //! [`super::reduce`]); the method agreements against Cundall and the dip tests on them, with
 //! the eligibility rule of [`super::summary`] (at least ⌈N/2⌉ replicas, mean solid fraction of
-//! the pre state at least [`super::summary::MIN_SOLID_FRACTION`]).
+//! the pre state at least [`super::eligibility::MIN_SOLID_FRACTION`]).
 //!
 //! The analysis settings are the job's own (the study's `analysis` block) with only
 //! `box_side_diameters` replaced; the grid is built as the study builds it, from the job's mean
@@ -20,7 +20,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use super::dip::{self, DipTest, Folded, Profile};
-use super::summary::{agreement, Eligibility, MethodAgreement, MIN_SOLID_FRACTION};
+use super::eligibility::{agreement, Eligibility, MethodAgreement, MIN_SOLID_FRACTION};
 use super::tables::{mean_sem, FieldRow};
 use super::{Component, FieldMethod, JobRecord};
 use crate::analysis::{
