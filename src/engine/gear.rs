@@ -11,22 +11,9 @@ use crate::model::particles::{Coords, GEAR_ORDER};
 pub const GEAR_ALPHA: [f64; GEAR_ORDER] =
     [3.0 / 16.0, 251.0 / 360.0, 1.0, 11.0 / 18.0, 1.0 / 6.0, 1.0 / 60.0];
 
-/// Predicts all six scaled derivatives of one particle in place.
-#[inline(always)]
-pub fn predict(r: [&mut Coords; GEAR_ORDER]) {
-    predict_flat(r.map(|c| c.as_mut_slice()));
-}
-
-/// Corrects one particle's predicted derivatives given its acceleration at the predicted
-/// state (`half_dt2` = Δt²/2).
-#[inline(always)]
-pub fn correct(r: [&mut Coords; GEAR_ORDER], accel: Coords, half_dt2: f64) {
-    correct_flat(r.map(|c| c.as_mut_slice()), &accel, half_dt2);
-}
-
 /// The predictor on any number of coordinates at once: `r[k]` holds the k-th scaled
 /// derivative of each (all slices of one length). One loop over plain numbers, so that it
-/// vectorises; the arithmetic of each number is that of [`predict`].
+/// vectorises; each number's arithmetic depends on that number's derivatives only.
 #[inline(always)]
 pub fn predict_flat(r: [&mut [f64]; GEAR_ORDER]) {
     let [r0, r1, r2, r3, r4, r5] = r;
@@ -95,10 +82,9 @@ mod tests {
         }
         let steps = (t_end / dt).round() as usize;
         for _ in 0..steps {
-            let [a, b, c, d, e, f] = &mut r;
-            predict([a, b, c, d, e, f]);
-            let accel = [-a[0], 0.0, 0.0];
-            correct([a, b, c, d, e, f], accel, 0.5 * dt * dt);
+            predict_flat(r.each_mut().map(|k| k.as_mut_slice()));
+            let accel = [-r[0][0], 0.0, 0.0];
+            correct_flat(r.each_mut().map(|k| k.as_mut_slice()), &accel, 0.5 * dt * dt);
         }
         (r[0][0] - crate::math::cos(steps as f64 * dt)).abs()
     }

@@ -175,8 +175,8 @@ fn chunk_len(len: usize, threads: usize) -> usize {
 /// (rayon's iterators would otherwise run on its global pool). Of T threads, thread t always
 /// runs the t-th of T runs of consecutive pieces, so the rows or pairs a thread wrote in one
 /// step are its own again in the next and stay in its core's cache (handed out as threads
-/// became free, they moved between cores every step: 1.45× instead of 1.5–1.6× on two
-/// threads at N = 6500).
+/// became free, they moved between cores every step; pinning gained 8 % on two threads at
+/// N = 6500).
 fn for_each_piece<P: Send>(
     pool: Option<&rayon::ThreadPool>,
     pieces: Vec<P>,

@@ -457,7 +457,8 @@ fn settle(
 /// four edge ends on the stated sides, and every corner of either chain strictly inside the
 /// other polygon. The answer is then exact to round-off (in exact arithmetic those arcs of ∂A
 /// inside B and of ∂B inside A close a curve on the boundary of A ∩ B, which is therefore
-/// that curve), and its arithmetic depends on `a`, `b` and `t` only.
+/// that curve). Its answer depends on `a`, `b`, `t` and the points `inside_a`, `inside_b`
+/// strictly inside A and B (which only make the chains' corner tests cheaper) only.
 #[inline(always)]
 pub fn overlap_by_topology(
     a: &[Vec2],
@@ -535,10 +536,7 @@ pub fn overlap_by_topology(
             l = next(l, m);
         }
     }
-    Some(match fan.area_centroid() {
-        Some((area, centroid)) => Overlap::Overlapping(OverlapGeometry { area, centroid, c1, c2 }),
-        None => Overlap::Separate,
-    })
+    Some(fan.overlap(c1, c2))
 }
 
 /// [`overlap_by_topology`] for the topology (i, j, next(i), j): corner k = next(i) of A inside
@@ -618,10 +616,7 @@ fn triangle(corners: [Vec2; 3], c1: Vec2, c2: Vec2) -> Overlap {
     let mut fan = Fan::new(corners[0]);
     fan.add(corners[1]);
     fan.add(corners[2]);
-    match fan.area_centroid() {
-        Some((area, centroid)) => Overlap::Overlapping(OverlapGeometry { area, centroid, c1, c2 }),
-        None => Overlap::Separate,
-    }
+    fan.overlap(c1, c2)
 }
 
 /// A polygon under clipping: a fixed-capacity stack buffer whose unused tail is never
@@ -923,6 +918,17 @@ impl Fan {
             return None;
         }
         Some((0.5 * area2, o + self.moment / (3.0 * area2)))
+    }
+
+    /// The overlap whose polygon was added, with crossing points `c1` and `c2`.
+    #[inline(always)]
+    fn overlap(&self, c1: Vec2, c2: Vec2) -> Overlap {
+        match self.area_centroid() {
+            Some((area, centroid)) => {
+                Overlap::Overlapping(OverlapGeometry { area, centroid, c1, c2 })
+            }
+            None => Overlap::Separate,
+        }
     }
 }
 
