@@ -742,6 +742,28 @@ fn a_mirrored_pair_pushed_together_by_round_off_is_separate_for_every_oracle() {
     }
 }
 
+/// How far geo's area may be off on a near-degenerate sliver, as a fraction of the smaller
+/// polygon's area. geo snaps: on the pair of triangles below it finds no overlap where the
+/// narrow phase and plain clipping agree on 6.09e-14 m² (1.05e-8 of the smaller triangle, to
+/// 8e-6 relative of each other).
+const GEO_FLOOR: f64 = 1e-7;
+
+/// The case the proptest below found in a CI run with a floor of 1e-8: two triangles, B pushed
+/// 6.8e-12 m into A across a shared edge, 0.6 m from the origin.
+#[test]
+fn a_sliver_that_geo_misses_agrees_with_plain_clipping() {
+    let (a, b) = degenerate_pair(18379737500599129177, 10, 0, 9, 0.39158191074107307);
+    let smaller = mass_properties_polygon(&a).area.min(mass_properties_polygon(&b).area);
+    let expected = geo_intersection_area(&a, &b);
+    for (p, q) in [(&a, &b), (&b, &a)] {
+        let Overlap::Overlapping(g) = overlap_polygon_polygon(p, q) else {
+            panic!("a 6e-14 m² overlap is not separate");
+        };
+        assert!(close(g.area, reference_clip_area(p, q), 1e-11 * smaller), "{g:?}");
+        assert!(close(g.area, expected, GEO_FLOOR * smaller), "geo {expected:e}, {g:?}");
+    }
+}
+
 proptest! {
     #![proptest_config(ProptestConfig {
         cases: 3000,
@@ -760,7 +782,7 @@ proptest! {
         let (a, b) = degenerate_pair(seed, edge, mode, scale, direction);
         let smaller = mass_properties_polygon(&a).area.min(mass_properties_polygon(&b).area);
         let expected = geo_intersection_area(&a, &b);
-        let geo_floor = 1e-8 * smaller;
+        let geo_floor = GEO_FLOOR * smaller;
         for (p, q) in [(&a, &b), (&b, &a)] {
             match overlap_polygon_polygon(p, q) {
                 Overlap::Separate => {
@@ -772,7 +794,7 @@ proptest! {
                 Overlap::Overlapping(g) => {
                     let all = [g.area, g.centroid.x, g.centroid.y, g.c1.x, g.c1.y, g.c2.x, g.c2.y];
                     prop_assert!(all.iter().all(|v| v.is_finite()));
-                    // geo's snapping errs by up to ~1e-14 m² on slivers 2 mm long: compare
+                    // geo's snapping errs on slivers 2 mm long (see GEO_FLOOR): compare
                     // loosely with geo, tightly with plain clipping
                     prop_assert!(close(g.area, expected, 1e-6 * expected + geo_floor));
                     prop_assert!(close(g.area, reference_clip_area(p, q), 1e-11 * smaller));
