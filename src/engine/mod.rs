@@ -12,8 +12,9 @@
 //!    (fixed order ⇒ the same bits for any thread count), plus gravity, then the Gear
 //!    corrector with those accelerations at the predicted state.
 //!
-//! Every per-particle and per-pair loop is cut into pieces of rows that write only their own
-//! slots; with one thread there is a single piece run on the calling thread.
+//! Every per-particle and per-pair loop is cut into one run of rows (or pairs) per thread, each
+//! writing only its own slots ([`runs`]); with one thread there is a single run on the calling
+//! thread.
 //!
 //! Protocols (pouring, gravity ramps, rest detection) act between steps through
 //! [`Simulation`]'s methods; they are not special cases in here.
@@ -22,6 +23,7 @@ pub mod broad_phase;
 pub mod contact_law;
 pub mod floor;
 pub mod gear;
+pub mod runs;
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
@@ -36,6 +38,7 @@ use crate::model::snapshot::{ContactTable, ParticleTable, StateSnapshot};
 use crate::model::state::SimState;
 use broad_phase::NeighbourList;
 use contact_law::{ContactBodies, ContactForce, ContactLaw};
+use runs::{for_each_run, split_at_cuts, RunSplit};
 
 /// Everything the engine needs besides the state.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -156,7 +159,7 @@ pub struct Simulation {
     scratch: Scratch,
     /// Worker threads of the force loop; `None` runs everything on the calling thread.
     pool: Option<std::sync::Arc<rayon::ThreadPool>>,
-    threads: usize,
+    splits: Splits,
     /// True while `scratch.memory` is authoritative (not yet written to `state.contacts`).
     memory_live: bool,
     /// Wall time per stage so far.
@@ -165,49 +168,32 @@ pub struct Simulation {
     pub warnings: Vec<String>,
 }
 
-/// Chunk of items handed to one rayon task for a loop over `len` items. Results never depend
-/// on it: every item writes only its own slots.
-fn chunk_len(len: usize, threads: usize) -> usize {
-    (len / (16 * threads.max(1))).clamp(64, 4096)
-}
-
-/// Runs `body` on every piece: in parallel on `pool`, or in order on this thread without one
-/// (rayon's iterators would otherwise run on its global pool). Of T threads, thread t always
-/// runs the t-th of T runs of consecutive pieces, so the rows or pairs a thread wrote in one
-/// step are its own again in the next and stay in its core's cache (handed out as threads
-/// became free, they moved between cores every step; pinning gained 8 % on two threads at
-/// N = 6500).
-fn for_each_piece<P: Send>(
-    pool: Option<&rayon::ThreadPool>,
-    pieces: Vec<P>,
-    body: impl Fn(P) + Sync + Send,
-) {
-    let Some(pool) = pool else {
-        return pieces.into_iter().for_each(body);
-    };
-    let threads = pool.current_num_threads().max(1);
-    let count = pieces.len().max(1);
-    let mut runs: Vec<std::sync::Mutex<Vec<P>>> =
-        (0..threads).map(|_| std::sync::Mutex::new(Vec::new())).collect();
-    for (k, piece) in pieces.into_iter().enumerate() {
-        runs[k * threads / count].get_mut().expect("not poisoned").push(piece);
-    }
-    pool.broadcast(|ctx| {
-        let mine = std::mem::take(&mut *runs[ctx.index()].lock().expect("not poisoned"));
-        mine.into_iter().for_each(&body);
-    });
-}
-
-/// The six Gear arrays cut into pieces of `chunk` rows: (first row, the six row slices).
-fn gear_pieces(
-    gear: &mut [Vec<Coords>; GEAR_ORDER],
-    chunk: usize,
-) -> Vec<(usize, [&mut [Coords]; GEAR_ORDER])> {
-    let n = gear[0].len();
-    let mut rows = gear.each_mut().map(|r| r.chunks_mut(chunk));
-    (0..n.div_ceil(chunk))
-        .map(|c| (c * chunk, rows.each_mut().map(|r| r.next().expect("equal lengths"))))
+/// The six Gear arrays cut at `cuts` (row indices, see [`RunSplit::cuts`]): (first row, the
+/// six row slices) per run.
+fn gear_runs<'a>(
+    gear: &'a mut [Vec<Coords>; GEAR_ORDER],
+    cuts: &[usize],
+) -> Vec<(usize, [&'a mut [Coords]; GEAR_ORDER])> {
+    let mut rows = gear.each_mut().map(|r| split_at_cuts(r, cuts, 1).into_iter());
+    cuts.windows(2)
+        .map(|w| (w[0], rows.each_mut().map(|r| r.next().expect("one slice per run"))))
         .collect()
+}
+
+/// Run boundaries of the step's three parallel loops, each moved after every step towards
+/// equal time per thread (speed only, see [`runs`]).
+#[derive(Debug, Clone)]
+struct Splits {
+    predict: RunSplit,
+    narrow: RunSplit,
+    correct: RunSplit,
+}
+
+impl Splits {
+    fn even(threads: usize) -> Self {
+        let even = RunSplit::even(threads);
+        Self { predict: even.clone(), narrow: even.clone(), correct: even }
+    }
 }
 
 /// Rows per block of the Gear loops: a block's six derivative arrays (and its accelerations)
@@ -265,7 +251,7 @@ impl Simulation {
             params,
             scratch: Scratch::default(),
             pool,
-            threads: threads.max(1),
+            splits: Splits::even(threads.max(1)),
             memory_live: false,
             times: StageTimes::default(),
             warnings: Vec::new(),
@@ -446,30 +432,22 @@ impl Simulation {
         Ok(())
     }
 
-    /// Rows per piece for a loop over `n` rows: one piece when running serially.
-    fn rows_per_piece(&self, n: usize) -> usize {
-        match self.pool {
-            Some(_) => chunk_len(n, self.threads),
-            None => n.max(1),
-        }
-    }
-
     /// Gear predictor for every movable particle, then its predicted velocity and world-frame
     /// vertices (one pass, so each row is still in cache).
     fn predict(&mut self) {
         let n = self.state.particles.len();
-        let chunk = self.rows_per_piece(n);
+        let cuts = self.splits.predict.cuts(n);
         let inv_dt = 1.0 / self.state.gear_dt;
         let p = &mut self.state.particles;
         let (offsets, local) = (&p.vertex_offsets, &p.local_vertices);
         let s = &mut self.scratch;
         s.world.resize(local.len(), Vec2::zeros());
         s.velocity.resize(n, [0.0; 3]);
-        // Cut the vertex and velocity arrays where the Gear pieces start; each particle writes
+        // Cut the vertex and velocity arrays where the Gear runs start; each particle writes
         // only its own rows, so any split gives the same bits.
-        let mut pieces = Vec::with_capacity(n.div_ceil(chunk));
+        let mut pieces = Vec::with_capacity(cuts.len() - 1);
         let (mut world, mut velocity) = (&mut s.world[..], &mut s.velocity[..]);
-        for (k0, rows) in gear_pieces(&mut p.gear, chunk) {
+        for (k0, rows) in gear_runs(&mut p.gear, &cuts) {
             let k1 = k0 + rows[0].len();
             let vertices = (offsets[k1] - offsets[k0]) as usize;
             let (w, w_rest) = std::mem::take(&mut world).split_at_mut(vertices);
@@ -478,7 +456,7 @@ impl Simulation {
             (world, velocity) = (w_rest, v_rest);
         }
         // A fixed particle is predicted too: its derivatives are zero, so it keeps its bits.
-        for_each_piece(self.pool.as_deref(), pieces, |(k0, mut rows, world, velocity)| {
+        let seconds = for_each_run(self.pool.as_deref(), pieces, |(k0, mut rows, world, velocity)| {
             let base = offsets[k0] as usize;
             let len = rows[0].len();
             for b0 in (0..len).step_by(GEAR_BLOCK) {
@@ -496,6 +474,7 @@ impl Simulation {
                 }
             }
         });
+        self.splits.predict.update(&cuts, &seconds);
     }
 
     fn check_positions(&self) -> Result<(), EngineError> {
@@ -620,35 +599,38 @@ impl Simulation {
     /// Narrow phase and contact law for every candidate pair; returns the index of the first
     /// pair where one polygon contains the other, if any.
     fn evaluate_pairs(&mut self) -> Option<usize> {
-        let chunk = self.rows_per_piece(self.scratch.list.pairs.len());
         let p = &self.state.particles;
         let s = &mut self.scratch;
+        let cuts = self.splits.narrow.cuts(s.list.pairs.len());
         let ctx = PairContext::new(p, &s.velocity, &s.world, &self.law, &self.params.material);
-        let pieces: Vec<_> = s
-            .list
-            .pairs
-            .chunks(chunk)
-            .zip(s.memory.chunks_mut(chunk))
-            .zip(s.status.chunks_mut(chunk))
-            .zip(s.end_load.chunks_mut(2 * chunk).zip(s.record.chunks_mut(chunk)))
-            .enumerate()
+        let pieces: Vec<_> = cuts
+            .windows(2)
+            .map(|w| (w[0], &s.list.pairs[w[0]..w[1]]))
+            .zip(split_at_cuts(&mut s.memory, &cuts, 1))
+            .zip(split_at_cuts(&mut s.status, &cuts, 1))
+            .zip(split_at_cuts(&mut s.end_load, &cuts, 2).into_iter().zip(split_at_cuts(
+                &mut s.record,
+                &cuts,
+                1,
+            )))
             .collect();
-        // The minimum is the same whatever order the pieces run in.
+        // The minimum is the same whatever order the runs finish in.
         let first_contained = AtomicUsize::new(usize::MAX);
-        for_each_piece(
+        let seconds = for_each_run(
             self.pool.as_deref(),
             pieces,
-            |(c, (((pairs, memory), status), (end_load, record)))| {
+            |((((start, pairs), memory), status), (end_load, record))| {
                 for (k, &(i, j)) in pairs.iter().enumerate() {
                     let loads = &mut end_load[2 * k..2 * k + 2];
                     status[k] =
                         ctx.evaluate(i as usize, j as usize, &mut memory[k], loads, &mut record[k]);
                     if status[k] == PairStatus::Contained {
-                        first_contained.fetch_min(c * chunk + k, Ordering::Relaxed);
+                        first_contained.fetch_min(start + k, Ordering::Relaxed);
                     }
                 }
             },
         );
+        self.splits.narrow.update(&cuts, &seconds);
         Some(first_contained.into_inner()).filter(|&k| k != usize::MAX)
     }
 
@@ -666,7 +648,7 @@ impl Simulation {
 
     /// Gathers each movable particle's force and torque and applies the Gear corrector.
     fn correct(&mut self) {
-        let chunk = self.rows_per_piece(self.state.particles.len());
+        let cuts = self.splits.correct.cuts(self.state.particles.len());
         let dt = self.state.gear_dt;
         let half_dt2 = 0.5 * dt * dt;
         let g = self.state.gravity;
@@ -676,10 +658,10 @@ impl Simulation {
         let (end_load, ends_start, ends) = (&s.end_load[..], &s.ends_start[..], &s.ends[..]);
         let velocity = &s.velocity;
         let (inv_mass, inv_inertia, fixed) = (&p.inv_mass, &p.inv_inertia, &p.fixed);
-        let pieces = gear_pieces(&mut p.gear, chunk);
+        let pieces = gear_runs(&mut p.gear, &cuts);
         // Elementwise per particle: any split gives the same bits.
         // A fixed particle gets zero acceleration: with its zero derivatives it keeps its bits.
-        for_each_piece(self.pool.as_deref(), pieces, |(k0, mut rows)| {
+        let seconds = for_each_run(self.pool.as_deref(), pieces, |(k0, mut rows)| {
             let len = rows[0].len();
             let mut accel = [[0.0; 3]; GEAR_BLOCK];
             for b0 in (0..len).step_by(GEAR_BLOCK) {
@@ -707,6 +689,7 @@ impl Simulation {
                 gear::correct_flat(flat_rows(&mut rows, b0, b1), accel, half_dt2);
             }
         });
+        self.splits.correct.update(&cuts, &seconds);
     }
 
     /// Kinetic energy (translation and rotation) of the particle in row `k`, J/m.
@@ -968,44 +951,12 @@ mod tests {
     use super::*;
 
     #[test]
-    fn without_a_pool_every_piece_runs_on_the_calling_thread_in_order() {
-        // One thread must mean one thread: rayon's iterators would quietly use its global pool.
-        let me = std::thread::current().id();
-        let seen = std::sync::Mutex::new(Vec::new());
-        for_each_piece(None, (0..64).collect(), |k: usize| {
-            seen.lock().unwrap().push((k, std::thread::current().id()));
-        });
-        let seen = seen.into_inner().unwrap();
-        assert_eq!(seen.iter().map(|s| s.0).collect::<Vec<_>>(), (0..64).collect::<Vec<_>>());
-        assert!(seen.iter().all(|s| s.1 == me));
-    }
-
-    #[test]
-    fn with_a_pool_every_piece_runs_once_on_the_same_thread_every_time() {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-        let run = || {
-            let seen = std::sync::Mutex::new(Vec::new());
-            for_each_piece(Some(&pool), (0..10).collect(), |k: usize| {
-                seen.lock().unwrap().push((k, rayon::current_thread_index().unwrap()));
-            });
-            let mut seen = seen.into_inner().unwrap();
-            seen.sort();
-            seen
-        };
-        let first = run();
-        assert_eq!(first.iter().map(|s| s.0).collect::<Vec<_>>(), (0..10).collect::<Vec<_>>());
-        // Consecutive runs of pieces per thread: 0–4 on thread 0, 5–9 on thread 1.
-        assert!(first.iter().all(|&(k, t)| t == k * 2 / 10), "{first:?}");
-        assert_eq!(run(), first);
-    }
-
-    #[test]
-    fn gear_pieces_cover_every_row_once() {
+    fn gear_runs_cover_every_row_once() {
         let mut gear: [Vec<Coords>; GEAR_ORDER] = Default::default();
         for (order, rows) in gear.iter_mut().enumerate() {
             rows.extend((0..10).map(|k| [k as f64, order as f64, 0.0]));
         }
-        let pieces = gear_pieces(&mut gear, 4);
+        let pieces = gear_runs(&mut gear, &[0, 4, 8, 10]);
         assert_eq!(
             pieces.iter().map(|p| (p.0, p.1[0].len())).collect::<Vec<_>>(),
             [(0, 4), (4, 4), (8, 2)]
