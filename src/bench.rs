@@ -34,6 +34,16 @@ pub enum BenchError {
     /// The packing cannot be encoded for the cache.
     #[error("encoding the packing for the cache: {0}")]
     Encode(#[source] postcard::Error),
+    /// The directory for the state after the timed steps cannot be made.
+    #[error("creating the directory {}: {source}", path.display())]
+    StateDir {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The state after the timed steps cannot be stored.
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
 }
 
 /// Bump when the packing recipe changes, so stale caches are not reused.
@@ -48,6 +58,9 @@ pub struct BenchConfig {
     pub seed: u64,
     /// Directory for cached packings; `None` disables the cache.
     pub cache_dir: Option<PathBuf>,
+    /// Where to store the heap's state after the timed steps (particles and the contacts of
+    /// the last step, as a job's recorded state), e.g. to compare two builds' forces.
+    pub state_dir: Option<PathBuf>,
 }
 
 /// The benchmark's result, printed as one JSON line.
@@ -137,6 +150,22 @@ pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> Result<BenchRep
     let movable = sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
     let contacts = contacts_seen as f64 / cfg.steps.max(1) as f64;
     let narrow_phase = sim.narrow_phase_census(20);
+    if let Some(dir) = &cfg.state_dir {
+        let snap = sim.snapshot();
+        let meta = crate::store::StateMeta::for_snapshot(
+            "bench",
+            &snap,
+            serde_json::json!({ "particles": cfg.particles, "seed": cfg.seed, "steps": cfg.steps })
+                .to_string(),
+            env!("CARGO_PKG_VERSION"),
+        );
+        std::fs::create_dir_all(dir).map_err(|source| BenchError::StateDir {
+            path: dir.clone(),
+            source,
+        })?;
+        crate::store::write_state(dir, &snap, &meta)?;
+        progress(&format!("stored the state after the timed steps in {}", dir.display()));
+    }
     Ok(BenchReport {
         particles: movable,
         steps: cfg.steps,

@@ -170,6 +170,11 @@ enum Command {
         /// Do not read or write the packing cache.
         #[arg(long)]
         no_cache: bool,
+        /// Store the heap's state after the timed steps here (particles.parquet and
+        /// contacts.parquet, as a job's state; `--steps 0`: the forces of the untimed first step
+        /// on the cached packing, the same input for any build).
+        #[arg(long, value_name = "DIR")]
+        state: Option<PathBuf>,
     },
 }
 
@@ -320,7 +325,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
             let opts = sandpile::export::ExportOptions { states, no_history };
             export(&target, output.as_deref(), study_output.as_deref(), &opts)
         }
-        Command::Bench { particles, steps, threads, seed, cache_dir, no_cache } => {
+        Command::Bench { particles, steps, threads, seed, cache_dir, no_cache, state } => {
             let cache_dir = if no_cache {
                 None
             } else {
@@ -330,7 +335,14 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
                         .and_then(|exe| exe.parent().map(|d| d.join("bench-cache")))
                 })
             };
-            let cfg = sandpile::bench::BenchConfig { particles, steps, threads, seed, cache_dir };
+            let cfg = sandpile::bench::BenchConfig {
+                particles,
+                steps,
+                threads,
+                seed,
+                cache_dir,
+                state_dir: state,
+            };
             let report = sandpile::bench::run(&cfg, &mut |line| eprintln!("{line}"))?;
             println!("{}", serde_json::to_string(&report)?);
             Ok(0)
