@@ -29,8 +29,6 @@ pub struct ContactLaw {
     friction: f64,
     tangential_damping: f64,
     dt: f64,
-    /// 1/Δt, 1/s.
-    inv_dt: f64,
 }
 
 /// Result of one contact evaluation. The force on j is `fn_total`·n + `ft`·t, on i its negative.
@@ -60,7 +58,6 @@ impl ContactLaw {
             friction: material.friction,
             tangential_damping: material.tangential_damping,
             dt,
-            inv_dt: 1.0 / dt,
         }
     }
 
@@ -100,12 +97,11 @@ impl ContactLaw {
         normal_damping_coefficient: f64,
     ) -> ContactForce {
         let y = self.youngs_modulus;
-        let inv_l = f.inv_char_length;
+        let l = f.char_length;
         // Normal: elastic Y·A/l; damping γ·sqrt(Y m⊥)·(ΔA/Δt)/l, never attractive on separation.
-        // Multiplied by 1/l and 1/Δt: no division on this path.
-        let fn_elastic = y * area * inv_l;
+        let fn_elastic = y * area / l;
         let delta_area = area - area_prev;
-        let damping_star = normal_damping_coefficient * delta_area * (self.inv_dt * inv_l);
+        let damping_star = normal_damping_coefficient * delta_area / (self.dt * l);
         let damping = if delta_area >= 0.0 { damping_star } else { damping_star.max(-fn_elastic) };
         let fn_total = fn_elastic + damping;
 

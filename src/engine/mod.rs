@@ -100,7 +100,7 @@ struct PairRecord {
     point: Vec2,
     normal: Vec2,
     area: f64,
-    inv_char_length: f64,
+    char_length: f64,
     fn_total: f64,
     fn_elastic: f64,
     ft: f64,
@@ -759,7 +759,7 @@ impl Simulation {
             contacts.nx.push(o.normal.x);
             contacts.ny.push(o.normal.y);
             contacts.overlap_area.push(o.area);
-            contacts.char_length.push(1.0 / o.inv_char_length);
+            contacts.char_length.push(o.char_length);
             contacts.fn_total.push(o.fn_total);
             contacts.fn_elastic.push(o.fn_elastic);
             contacts.ft.push(o.ft);
@@ -934,7 +934,7 @@ impl<'a> PairContext<'a> {
             point: frame.point,
             normal: frame.normal,
             area: g.area,
-            inv_char_length: frame.inv_char_length,
+            char_length: frame.char_length,
             fn_total: force.fn_total,
             fn_elastic: force.fn_elastic,
             ft: force.ft,

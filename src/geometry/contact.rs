@@ -29,19 +29,9 @@ pub struct ContactFrame {
     pub r_i: Vec2,
     /// Branch vector r_j = s − x_j from j's centre of mass to the contact point, m.
     pub r_j: Vec2,
-    /// 1/l, the inverse of the characteristic length l = |r_i|·|r_j| / (|r_i| + |r_j|), in 1/m,
-    /// computed as (|r_i| + |r_j|)/(|r_i|·|r_j|): the contact law multiplies by it, so a contact
-    /// costs one division for l instead of three (∞ if a branch vector vanishes).
-    pub inv_char_length: f64,
-}
-
-impl ContactFrame {
-    /// Characteristic length l, m (0 if a branch vector vanishes); the effective penetration
-    /// is A / l.
-    #[inline]
-    pub fn char_length(&self) -> f64 {
-        1.0 / self.inv_char_length
-    }
+    /// Characteristic length l = |r_i|·|r_j| / (|r_i| + |r_j|), m (0 if both branch vectors
+    /// vanish); the effective penetration is A / l.
+    pub char_length: f64,
 }
 
 /// Builds the contact frame of overlap `g` between particle i (centre of mass `x_i`) and
@@ -72,7 +62,7 @@ pub fn contact_frame(
     let centres2 = centres.norm_squared();
     // |chord| > MIN·|centres|, compared squared (no square root for the centre distance).
     let normal = if chord2 > MIN_RELATIVE_CHORD * MIN_RELATIVE_CHORD * centres2 && chord2 > 0.0 {
-        let n = perp(chord) * (1.0 / chord2.sqrt());
+        let n = perp(chord) / chord2.sqrt();
         if n.dot(&centres) < 0.0 {
             -n
         } else {
@@ -86,6 +76,6 @@ pub fn contact_frame(
     let r_i = point - x_i;
     let r_j = point - x_j;
     let (li, lj) = (r_i.norm(), r_j.norm());
-    let inv_char_length = if li + lj > 0.0 { (li + lj) / (li * lj) } else { f64::INFINITY };
-    ContactFrame { point, normal, tangent: perp(normal), r_i, r_j, inv_char_length }
+    let char_length = if li + lj > 0.0 { li * lj / (li + lj) } else { 0.0 };
+    ContactFrame { point, normal, tangent: perp(normal), r_i, r_j, char_length }
 }

@@ -917,7 +917,7 @@ impl Fan {
         if area2 <= AREA_TOL * extent * (extent + magnitude) || area2.is_nan() {
             return None;
         }
-        Some((0.5 * area2, o + self.moment * (1.0 / (3.0 * area2))))
+        Some((0.5 * area2, o + self.moment / (3.0 * area2)))
     }
 
     /// The overlap whose polygon was added, with crossing points `c1` and `c2`.

@@ -555,8 +555,7 @@ fn contact_frame_orients_the_normal_from_i_to_j() {
     assert_eq!(f.point, vec2(2.5, 1.5));
     assert_eq!((f.r_i, f.r_j), (vec2(1.0, 0.5), vec2(-1.0, -1.0)));
     let (li, lj) = (1.25f64.sqrt(), 2f64.sqrt());
-    assert!(close(f.char_length(), li * lj / (li + lj), 4e-16));
-    assert!(close(f.inv_char_length, (li + lj) / (li * lj), 2e-16));
+    assert!(close(f.char_length, li * lj / (li + lj), 1e-16));
 
     // i and j exchanged: the normal flips, so does the tangent
     let back = contact_frame(&g, xj, xi, ContactPointRule::Midpoint);
@@ -581,7 +580,7 @@ fn contact_frame_falls_back_to_the_line_of_centres() {
     let point = OverlapGeometry { c2: p, ..g };
     let same = contact_frame(&point, p, p, ContactPointRule::Centroid);
     assert_eq!(
-        (same.normal, same.tangent, same.char_length()),
+        (same.normal, same.tangent, same.char_length),
         (vec2(1.0, 0.0), vec2(0.0, 1.0), 0.0)
     );
 }
@@ -804,7 +803,7 @@ proptest! {
                         prop_assert!(boundary_distance(c, q) < 1e-12);
                     }
                     let f = contact_frame(&g, mean_vertex(p), mean_vertex(q), ContactPointRule::Midpoint);
-                    prop_assert!(close(f.normal.norm(), 1.0, 1e-15) && f.char_length().is_finite());
+                    prop_assert!(close(f.normal.norm(), 1.0, 1e-15) && f.char_length.is_finite());
                 }
             }
         }

@@ -279,9 +279,6 @@ fn a_job_killed_and_resumed_ends_bit_identical() {
 fn a_truncated_checkpoint_is_detected_and_reported() {
     let mut spec = small_spec(ProtocolKind::PointSource, 40);
     spec.rest.kinetic_energy_factor = 1e-5;
-    // A pile this small may keep one polygon rolling at its foot for seconds (it did after a
-    // change of round-off in the force law); the test is about the checkpoint, not about rest.
-    spec.rest.ignore_most_energetic = 1;
     let dir = tempfile::tempdir().unwrap();
     let store = CheckpointStore::new(dir.path());
     // A zero interval checkpoints at every check (each 100 steps), so two generations exist.
