@@ -135,6 +135,8 @@ struct Scratch {
     memory: Vec<PairMemory>,
     /// Per-pair outcome of the last narrow phase, parallel to the neighbour list.
     status: Vec<PairStatus>,
+    /// How many of `status` are `Touching` (counted by the narrow phase as it goes).
+    touching: usize,
     /// Per-end loads of the last narrow phase (2 per pair, see [`EndLoad`]).
     end_load: Vec<EndLoad>,
     record: Vec<PairRecord>,
@@ -293,7 +295,7 @@ impl Simulation {
 
     /// Number of touching pairs found by the last step.
     pub fn touching_pairs(&self) -> usize {
-        self.scratch.status.iter().filter(|&&s| s == PairStatus::Touching).count()
+        self.scratch.touching
     }
 
     /// Number of candidate pairs in the current neighbour list.
@@ -525,6 +527,7 @@ impl Simulation {
         self.scratch.list.invalidate();
         // The last step's contact outcomes refer to old rows: forget them.
         self.scratch.status.clear();
+        self.scratch.touching = 0;
         self.scratch.end_load.clear();
         self.scratch.record.clear();
     }
@@ -568,6 +571,7 @@ impl Simulation {
             }
         }
         s.status.clear();
+        s.touching = 0;
         s.status.resize(pairs.len(), PairStatus::default());
         s.end_load.clear();
         s.end_load.resize(2 * pairs.len(), [0.0; 3]);
@@ -616,20 +620,25 @@ impl Simulation {
             .collect();
         // The minimum is the same whatever order the runs finish in.
         let first_contained = AtomicUsize::new(usize::MAX);
+        let touching = AtomicUsize::new(0);
         let seconds = for_each_run(
             self.pool.as_deref(),
             pieces,
             |((((start, pairs), memory), status), (end_load, record))| {
+                let mut run_touching = 0;
                 for (k, &(i, j)) in pairs.iter().enumerate() {
                     let loads = &mut end_load[2 * k..2 * k + 2];
                     status[k] =
                         ctx.evaluate(i as usize, j as usize, &mut memory[k], loads, &mut record[k]);
+                    run_touching += usize::from(status[k] == PairStatus::Touching);
                     if status[k] == PairStatus::Contained {
                         first_contained.fetch_min(start + k, Ordering::Relaxed);
                     }
                 }
+                touching.fetch_add(run_touching, Ordering::Relaxed);
             },
         );
+        s.touching = touching.into_inner();
         self.splits.narrow.update(&cuts, &seconds);
         Some(first_contained.into_inner()).filter(|&k| k != usize::MAX)
     }

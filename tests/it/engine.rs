@@ -353,8 +353,12 @@ fn a_settled_column_rests_and_the_floor_carries_its_weight() {
 
 #[test]
 fn one_and_two_threads_give_bit_identical_states() {
-    let a = settled_column(120, 1, 6_000).into_state();
-    let b = settled_column(120, 2, 6_000).into_state();
+    let (mut one, mut two) = (settled_column(120, 1, 6_000), settled_column(120, 2, 6_000));
+    // The narrow phase's running count of touching pairs is the contact table's length.
+    for sim in [&mut one, &mut two] {
+        assert_eq!(sim.touching_pairs(), sim.snapshot().contacts.i.len());
+    }
+    let (a, b) = (one.into_state(), two.into_state());
     let bits = |s: &SimState| -> Vec<u64> {
         s.particles.gear.iter().flatten().flatten().map(|x| x.to_bits()).collect()
     };
