@@ -8,10 +8,12 @@ use crate::protocol::params::{PourUntil, ProtocolKind};
 use crate::protocol::{default_floor_width, JobSpec, Phase, Progress};
 use crate::study::Plan;
 
-/// Particle-steps per second per core of the engine on the bench heap of 6500 particles at
-/// rest (`study bench --particles 6500 --threads 1`: 2.6–2.9e6, README "Performance"). A pile
-/// being poured has fewer contacts per particle and runs somewhat faster.
-pub const ENGINE_RATE_PER_CORE: f64 = 2.8e6;
+/// Particle-steps per second per core of the engine, rounded down from what it was measured to
+/// do (README "Performance" and "Progress and cost"): `study bench --threads 1` on the settled
+/// heaps of 6500 and 16000 particles gave 4.4e6 and 4.2e6, and real jobs of the quick study
+/// (two at once on two cores, `phases` in job.json) 4.4–5.3e6 settling and relaxing, 5–7.5e6
+/// pouring (fewer contacts per particle).
+pub const ENGINE_RATE_PER_CORE: f64 = 4.0e6;
 
 /// Simulated time, s, that a relaxation to rest is assumed to take before the rest criterion's
 /// hold time starts counting (a typical pile settles within about a second; the limit is
@@ -178,7 +180,8 @@ mod tests {
         // Settling and one target: 100 particles × (1 + 0.05) s and × (0.5 + 1 + 0.05) s.
         assert!((c.settling - 100.0 * 1.05 / 1e-3).abs() < 1e-6);
         assert!((c.relaxation - 100.0 * 1.55 / 1e-3).abs() < 1e-6);
-        assert!((core_hours(2.8e6 * 3600.0) - 1.0).abs() < 1e-12);
+        assert!((core_hours(ENGINE_RATE_PER_CORE * 3600.0) - 1.0).abs() < 1e-12);
+        assert!((core_hours(4.0e6 * 3600.0) - 1.0).abs() < 1e-12);
     }
 
     #[test]
