@@ -58,6 +58,11 @@ pub struct BenchConfig {
     pub seed: u64,
     /// Directory for cached packings; `None` disables the cache.
     pub cache_dir: Option<PathBuf>,
+    /// Put the heap's rows (particles) in a random order drawn from this seed before timing:
+    /// the worst case of memory locality. The bench heap is built row by row, so touching
+    /// partners sit close in memory; a poured pile's rows are in insertion order, between the
+    /// two (see [`shuffled`]).
+    pub shuffle: Option<u64>,
     /// Where to store the heap's state after the timed steps (particles and the contacts of
     /// the last step, as a job's recorded state), e.g. to compare two builds' forces.
     pub state_dir: Option<PathBuf>,
@@ -130,6 +135,10 @@ pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> Result<BenchRep
             (state, false)
         }
     };
+    let state = match cfg.shuffle {
+        Some(seed) => shuffled(state, seed),
+        None => state,
+    };
     let setup_seconds = setup.elapsed().as_secs_f64();
     let params = EngineParams::default();
     let dt = params.integrator.dt;
@@ -159,10 +168,8 @@ pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> Result<BenchRep
                 .to_string(),
             env!("CARGO_PKG_VERSION"),
         );
-        std::fs::create_dir_all(dir).map_err(|source| BenchError::StateDir {
-            path: dir.clone(),
-            source,
-        })?;
+        std::fs::create_dir_all(dir)
+            .map_err(|source| BenchError::StateDir { path: dir.clone(), source })?;
         crate::store::write_state(dir, &snap, &meta)?;
         progress(&format!("stored the state after the timed steps in {}", dir.display()));
     }
@@ -182,6 +189,60 @@ pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> Result<BenchRep
         setup_seconds,
         packing_cached: cached,
     })
+}
+
+/// `state` with its rows in a random order drawn from `seed`: ids are renumbered to the new row
+/// order (the engine keeps ids increasing with row) and the contact history follows its pairs.
+/// A pair whose two ends change places keeps its spring as it is: the normal and the tangent
+/// both turn over, and so does which body is j, so the force on each body is the same.
+/// Physics unchanged; only where each particle sits in memory.
+///
+/// Why it matters: touching partners of the bench heap are about 0.02·N rows apart, those of
+/// the quick study's poured piles 0.08–0.12·N (median and mean, id distance of touching
+/// movable pairs), and of a random order N/3.
+pub fn shuffled(mut state: SimState, seed: u64) -> SimState {
+    use crate::model::particles::{pair_key, Particles, GEAR_ORDER};
+    let p = &state.particles;
+    let n = p.len();
+    let mut rng = crate::model::rng::SimRng::from_seed_u64(seed);
+    let mut order: Vec<usize> = (0..n).collect();
+    for k in (1..n).rev() {
+        order.swap(k, rng.integer_in(0, k as u32) as usize);
+    }
+    let first_id = p.id.first().copied().unwrap_or(0);
+    let mut new_id = vec![0u32; n];
+    let mut q = Particles::default();
+    for (row, &k) in order.iter().enumerate() {
+        let id = first_id + row as u32;
+        new_id[k] = id;
+        let local = p.local_vertices_of(k);
+        q.push(
+            id,
+            p.fixed[k],
+            p.area[k],
+            p.mass[k],
+            p.inertia[k],
+            local,
+            p.gear[0][k],
+            p.gear[1][k],
+        );
+        for order in 2..GEAR_ORDER {
+            q.gear[order][row] = p.gear[order][k];
+        }
+        // Exactly the stored values, not recomputed ones.
+        (q.inv_mass[row], q.inv_inertia[row], q.radius[row]) =
+            (p.inv_mass[k], p.inv_inertia[k], p.radius[k]);
+    }
+    let row_of_id: std::collections::HashMap<u32, usize> =
+        p.id.iter().enumerate().map(|(row, &id)| (id, row)).collect();
+    for c in &mut state.contacts {
+        let (a, b) =
+            (new_id[row_of_id[&((c.key >> 32) as u32)]], new_id[row_of_id[&(c.key as u32)]]);
+        c.key = pair_key(a.min(b), a.max(b));
+    }
+    state.contacts.sort_by_key(|c| c.key);
+    state.particles = q;
+    state
 }
 
 fn load_cached(path: &Path) -> Option<SimState> {

@@ -170,6 +170,11 @@ enum Command {
         /// Do not read or write the packing cache.
         #[arg(long)]
         no_cache: bool,
+        /// Put the heap's particles in a random order (from this seed) before timing: the worst
+        /// case of memory locality (a poured pile's insertion order lies between that and the
+        /// bench heap's row-by-row order).
+        #[arg(long, value_name = "SEED")]
+        shuffle: Option<u64>,
         /// Store the heap's state after the timed steps here (particles.parquet and
         /// contacts.parquet, as a job's state; `--steps 0`: the forces of the untimed first step
         /// on the cached packing, the same input for any build).
@@ -325,7 +330,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
             let opts = sandpile::export::ExportOptions { states, no_history };
             export(&target, output.as_deref(), study_output.as_deref(), &opts)
         }
-        Command::Bench { particles, steps, threads, seed, cache_dir, no_cache, state } => {
+        Command::Bench { particles, steps, threads, seed, cache_dir, no_cache, shuffle, state } => {
             let cache_dir = if no_cache {
                 None
             } else {
@@ -341,6 +346,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
                 threads,
                 seed,
                 cache_dir,
+                shuffle,
                 state_dir: state,
             };
             let report = sandpile::bench::run(&cfg, &mut |line| eprintln!("{line}"))?;

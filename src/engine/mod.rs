@@ -458,24 +458,28 @@ impl Simulation {
             (world, velocity) = (w_rest, v_rest);
         }
         // A fixed particle is predicted too: its derivatives are zero, so it keeps its bits.
-        let seconds = for_each_run(self.pool.as_deref(), pieces, |(k0, mut rows, world, velocity)| {
-            let base = offsets[k0] as usize;
-            let len = rows[0].len();
-            for b0 in (0..len).step_by(GEAR_BLOCK) {
-                let b1 = (b0 + GEAR_BLOCK).min(len);
-                gear::predict_flat(flat_rows(&mut rows, b0, b1));
-                for dk in b0..b1 {
-                    let k = k0 + dk;
-                    let (q, v) = (rows[0][dk], rows[1][dk]);
-                    velocity[dk] = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
-                    let (sin, cos) = crate::math::sin_cos(q[2]);
-                    let (a, b) = (offsets[k] as usize, offsets[k + 1] as usize);
-                    for (w, l) in world[a - base..b - base].iter_mut().zip(&local[a..b]) {
-                        *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
+        let seconds =
+            for_each_run(self.pool.as_deref(), pieces, |(k0, mut rows, world, velocity)| {
+                let base = offsets[k0] as usize;
+                let len = rows[0].len();
+                for b0 in (0..len).step_by(GEAR_BLOCK) {
+                    let b1 = (b0 + GEAR_BLOCK).min(len);
+                    gear::predict_flat(flat_rows(&mut rows, b0, b1));
+                    for dk in b0..b1 {
+                        let k = k0 + dk;
+                        let (q, v) = (rows[0][dk], rows[1][dk]);
+                        velocity[dk] = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
+                        let (sin, cos) = crate::math::sin_cos(q[2]);
+                        let (a, b) = (offsets[k] as usize, offsets[k + 1] as usize);
+                        for (w, l) in world[a - base..b - base].iter_mut().zip(&local[a..b]) {
+                            *w = vec2(
+                                q[0] + cos * l[0] - sin * l[1],
+                                q[1] + sin * l[0] + cos * l[1],
+                            );
+                        }
                     }
                 }
-            }
-        });
+            });
         self.splits.predict.update(&cuts, &seconds);
     }
 

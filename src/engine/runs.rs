@@ -41,7 +41,11 @@ impl RunSplit {
     /// Equal item counts for `threads` threads.
     pub fn even(threads: usize) -> Self {
         let t = threads.max(1);
-        Self { bounds: (0..=t).map(|k| k as f64 / t as f64).collect(), window: vec![0.0; t], calls: 0 }
+        Self {
+            bounds: (0..=t).map(|k| k as f64 / t as f64).collect(),
+            window: vec![0.0; t],
+            calls: 0,
+        }
     }
 
     /// Number of runs.

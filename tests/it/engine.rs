@@ -423,3 +423,43 @@ fn contact_history_survives_insertion_and_removal_elsewhere() {
     let n = sa.particles.len();
     assert_eq!(sa.particles.gear[0][..n], sb.particles.gear[0][..n]);
 }
+
+#[test]
+fn a_heap_with_its_rows_shuffled_moves_as_the_original() {
+    // `study bench --shuffle` only moves particles in memory: ids are renumbered and the
+    // contact history follows its pairs.
+    let heap = sandpile::bench::build_settled_heap(150, 3, 1, &mut |_| {}).unwrap();
+    assert!(!heap.contacts.is_empty());
+    let shuffled = sandpile::bench::shuffled(heap.clone(), 9);
+    let (p, q) = (&heap.particles, &shuffled.particles);
+    // The same particle in both: matched by its (unique) body-frame vertices.
+    let row_in_q = |k: usize| {
+        (0..q.len()).find(|&r| q.local_vertices_of(r) == p.local_vertices_of(k)).unwrap()
+    };
+    let map: Vec<usize> = (0..p.len()).map(row_in_q).collect();
+    assert!(map.iter().enumerate().any(|(k, &r)| k != r), "the order did not change");
+
+    let params = EngineParams::default();
+    let dt = params.integrator.dt;
+    let (mut a, mut b) =
+        (Simulation::new(heap, params.clone(), 1), Simulation::new(shuffled, params, 1));
+    a.set_dt(dt);
+    b.set_dt(dt);
+    for _ in 0..200 {
+        a.step().unwrap();
+        b.step().unwrap();
+    }
+    assert_eq!(a.touching_pairs(), b.touching_pairs());
+    let (sa, sb) = (a.state_view(), b.state_view());
+    // A spring of the wrong sign (or lost history) changed velocities by up to 0.8 m/s or rad/s
+    // within these steps; other orders of summation and of the two ends of a pair differ by
+    // round-off only, amplified to about 1e-11 by the heap's residual motion.
+    let mut worst = 0.0f64;
+    for (k, &r) in map.iter().enumerate() {
+        let (va, vb) = (sa.particles.gear[1][k], sb.particles.gear[1][r]);
+        for c in 0..3 {
+            worst = worst.max((va[c] - vb[c]).abs() / dt);
+        }
+    }
+    assert!(worst < 1e-9, "largest velocity difference {worst:e} (m/s or rad/s)");
+}
