@@ -63,6 +63,9 @@ pub struct BenchConfig {
     /// partners sit close in memory; a poured pile's rows are in insertion order, between the
     /// two (see [`shuffled`]).
     pub shuffle: Option<u64>,
+    /// Put the rows in spatial order every this many steps during the run
+    /// ([`Simulation::set_row_sort`]; the first sort comes with the untimed first step).
+    pub sort_every: Option<u64>,
     /// Where to store the heap's state after the timed steps (particles and the contacts of
     /// the last step, as a job's recorded state), e.g. to compare two builds' forces.
     pub state_dir: Option<PathBuf>,
@@ -142,8 +145,12 @@ pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> Result<BenchRep
     let setup_seconds = setup.elapsed().as_secs_f64();
     let params = EngineParams::default();
     let dt = params.integrator.dt;
+    let mut state = state;
+    // The first sort falls on the untimed first step.
+    state.steps = 0;
     let mut sim = Simulation::new(state, params, cfg.threads);
     sim.set_dt(dt);
+    sim.set_row_sort(cfg.sort_every);
     // One step outside the timing builds the neighbour list.
     sim.step()?;
     let rebuilds_before = sim.neighbour_rebuilds();

@@ -175,6 +175,10 @@ enum Command {
         /// bench heap's row-by-row order).
         #[arg(long, value_name = "SEED")]
         shuffle: Option<u64>,
+        /// Put the particles in spatial order every this many steps (the first time before
+        /// the timed steps), as the engine can for poured piles.
+        #[arg(long, value_name = "STEPS")]
+        sort_every: Option<u64>,
         /// Store the heap's state after the timed steps here (particles.parquet and
         /// contacts.parquet, as a job's state; `--steps 0`: the forces of the untimed first step
         /// on the cached packing, the same input for any build).
@@ -330,7 +334,17 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
             let opts = sandpile::export::ExportOptions { states, no_history };
             export(&target, output.as_deref(), study_output.as_deref(), &opts)
         }
-        Command::Bench { particles, steps, threads, seed, cache_dir, no_cache, shuffle, state } => {
+        Command::Bench {
+            particles,
+            steps,
+            threads,
+            seed,
+            cache_dir,
+            no_cache,
+            shuffle,
+            sort_every,
+            state,
+        } => {
             let cache_dir = if no_cache {
                 None
             } else {
@@ -347,6 +361,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
                 seed,
                 cache_dir,
                 shuffle,
+                sort_every,
                 state_dir: state,
             };
             let report = sandpile::bench::run(&cfg, &mut |line| eprintln!("{line}"))?;

@@ -164,6 +164,11 @@ pub struct Simulation {
     splits: Splits,
     /// True while `scratch.memory` is authoritative (not yet written to `state.contacts`).
     memory_live: bool,
+    /// Steps between spatial sorts of the rows (see [`Simulation::set_row_sort`]); `None`
+    /// keeps the rows in id order.
+    row_sort_every: Option<u64>,
+    /// False when the rows are not in id order (after a spatial sort, or a state saved so).
+    rows_in_id_order: bool,
     /// Wall time per stage so far.
     pub times: StageTimes,
     /// Warnings raised so far (e.g. a time step close to the stability limit).
@@ -239,6 +244,7 @@ fn load_on(k: usize, ends_start: &[u32], ends: &[u32], end_load: &[EndLoad]) -> 
 impl Simulation {
     /// A simulation of `state` with `threads` worker threads for the force loop (1 = serial).
     pub fn new(mut state: SimState, params: EngineParams, threads: usize) -> Self {
+        let rows_in_id_order = state.particles.in_id_order();
         let dt = params.integrator.dt;
         if state.gear_dt == 0.0 {
             state.gear_dt = dt;
@@ -255,6 +261,8 @@ impl Simulation {
             pool,
             splits: Splits::even(threads.max(1)),
             memory_live: false,
+            row_sort_every: None,
+            rows_in_id_order,
             times: StageTimes::default(),
             warnings: Vec::new(),
         }
@@ -309,6 +317,48 @@ impl Simulation {
         self.state.gear_dt = dt;
         self.params.integrator.dt = dt;
         self.law = ContactLaw::new(&self.params.material, dt);
+    }
+
+    /// Puts the rows in spatial order every `every` steps (at steps that are multiples of it,
+    /// so a resumed run sorts where the uninterrupted one did), or never (`None`, the default).
+    /// Touching particles then sit close in memory, which a poured pile's insertion order does
+    /// not give (`study bench --shuffle`). Results stay deterministic and independent of the
+    /// thread count, but differ in round-off from those in id order (the pair loads are summed
+    /// in another order). Snapshots and the contact history are in id order either way.
+    pub fn set_row_sort(&mut self, every: Option<u64>) {
+        self.row_sort_every = every.filter(|&k| k > 0);
+    }
+
+    /// Sorts the rows by the Z-order (Morton) index of the broad phase's cell that holds each
+    /// centre, then by id; the history and the neighbour list are detached first.
+    fn sort_rows(&mut self) {
+        let p = &self.state.particles;
+        let n = p.len();
+        if n < 2 {
+            return;
+        }
+        let r_max = p.radius.iter().cloned().fold(0.0, f64::max);
+        let cell = 2.0 * r_max + self.params.integrator.verlet_skin;
+        let (xmin, ymin) =
+            p.gear[0].iter().fold((f64::MAX, f64::MAX), |(x, y), q| (x.min(q[0]), y.min(q[1])));
+        // Cell coordinates saturate at 0 and 2¹⁶ − 1 (a float-to-int cast does, and takes
+        // NaN to 0): far-off or broken particles only lose their place in the order.
+        let mut keys: Vec<(u32, u32, usize)> = (0..n)
+            .map(|k| {
+                let q = p.gear[0][k];
+                let cx = (((q[0] - xmin) / cell) as u32).min(0xFFFF);
+                let cy = (((q[1] - ymin) / cell) as u32).min(0xFFFF);
+                (morton(cx, cy), p.id[k], k)
+            })
+            .collect();
+        keys.sort_unstable();
+        if keys.iter().enumerate().all(|(r, key)| key.2 == r) {
+            return;
+        }
+        self.detach_memory();
+        let order: Vec<usize> = keys.iter().map(|key| key.2).collect();
+        self.state.particles.permute(&order);
+        self.rows_in_id_order = self.state.particles.in_id_order();
     }
 
     /// Sets the artificial drag rate (1/s); see [`EngineParams::drag_rate`].
@@ -412,6 +462,9 @@ impl Simulation {
         let dt = self.params.integrator.dt;
         debug_assert_eq!(dt, self.state.gear_dt);
         let clock = Instant::now();
+        if self.row_sort_every.is_some_and(|k| self.state.steps % k == 0) {
+            self.sort_rows();
+        }
         self.predict();
         let after_predict = Instant::now();
         if self.scratch.list.needs_rebuild(&self.state.particles.gear[0]) {
@@ -514,12 +567,19 @@ impl Simulation {
         contacts.clear();
         for (&(i, j), m) in self.scratch.list.pairs.iter().zip(&self.scratch.memory) {
             if m.area > 0.0 {
+                let (a, b) = (ids[i as usize], ids[j as usize]);
                 contacts.push(ContactMemory {
-                    key: pair_key(ids[i as usize], ids[j as usize]),
+                    key: pair_key(a.min(b), a.max(b)),
                     area: m.area,
                     spring: m.spring,
                 });
             }
+        }
+        // In id order the pairs come sorted by key already; in spatial order they do not. (A
+        // spring needs no change of sign where the two ends of a pair are the other way round:
+        // normal, tangent and which body is j all turn over together.)
+        if !self.rows_in_id_order {
+            contacts.sort_unstable_by_key(|c| c.key);
         }
     }
 
@@ -566,9 +626,15 @@ impl Simulation {
             }
             let (i, j) = (i as usize, j as usize);
             slot.damping = self.law.normal_damping_coefficient(p.inv_mass[i], p.inv_mass[j]);
-            let key = pair_key(p.id[i], p.id[j]);
-            while c < contacts.len() && contacts[c].key < key {
-                c += 1;
+            let (a, b) = (p.id[i], p.id[j]);
+            let key = pair_key(a.min(b), a.max(b));
+            if self.rows_in_id_order {
+                // Both sequences are sorted by key: one merge walk.
+                while c < contacts.len() && contacts[c].key < key {
+                    c += 1;
+                }
+            } else {
+                c = contacts.partition_point(|m| m.key < key);
             }
             if c < contacts.len() && contacts[c].key == key {
                 (slot.area, slot.spring) = (contacts[c].area, contacts[c].spring);
@@ -733,7 +799,12 @@ impl Simulation {
         let mut world = Vec::with_capacity(p.local_vertices.len());
         let mut velocity = Vec::with_capacity(p.len());
         let mut table = ParticleTable { vertex_offsets: vec![0], ..Default::default() };
-        for k in 0..p.len() {
+        // Rows in id order, whatever order the engine keeps them in.
+        let mut rows: Vec<usize> = (0..p.len()).collect();
+        if !self.rows_in_id_order {
+            rows.sort_unstable_by_key(|&k| p.id[k]);
+        }
+        for &k in &rows {
             let q = p.gear[0][k];
             let v = p.gear[1][k];
             velocity.push([v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt]);
@@ -750,9 +821,10 @@ impl Simulation {
             table.x.push(q[0]);
             table.y.push(q[1]);
             table.theta.push(q[2]);
-            table.vx.push(velocity[k][0]);
-            table.vy.push(velocity[k][1]);
-            table.omega.push(velocity[k][2]);
+            let v = velocity.last().expect("just pushed");
+            table.vx.push(v[0]);
+            table.vy.push(v[1]);
+            table.omega.push(v[2]);
             table.area.push(p.area[k]);
             table.mass.push(p.mass[k]);
             table.inertia.push(p.inertia[k]);
@@ -760,17 +832,30 @@ impl Simulation {
         // Contacts as the last step applied them (evaluated at its predicted state).
         let mut contacts = ContactTable::default();
         let s = &self.scratch;
-        for (pair, (&(i, j), o)) in s.list.pairs.iter().zip(&s.record).enumerate() {
-            if s.status[pair] != PairStatus::Touching {
-                continue;
-            }
+        // In id order with the lower id as i: a pair whose rows are the other way round (rows in
+        // spatial order) is turned over: normal and force on j change sign, the scalar
+        // tangential force does not (the tangent turns over with the normal).
+        let mut touching: Vec<(u32, u32, usize)> = (0..s.list.pairs.len())
+            .filter(|&pair| s.status[pair] == PairStatus::Touching)
+            .map(|pair| {
+                let (i, j) = s.list.pairs[pair];
+                (p.id[i as usize], p.id[j as usize], pair)
+            })
+            .collect();
+        if !self.rows_in_id_order {
+            touching.sort_unstable_by_key(|&(a, b, _)| (a.min(b), a.max(b)));
+        }
+        for (id_i, id_j, pair) in touching {
+            let o = &s.record[pair];
             let on_j = s.end_load[2 * pair + 1];
-            contacts.i.push(p.id[i as usize]);
-            contacts.j.push(p.id[j as usize]);
+            let turn = if id_i < id_j { 1.0 } else { -1.0 };
+            let on_j = [turn * on_j[0], turn * on_j[1]];
+            contacts.i.push(id_i.min(id_j));
+            contacts.j.push(id_i.max(id_j));
             contacts.sx.push(o.point.x);
             contacts.sy.push(o.point.y);
-            contacts.nx.push(o.normal.x);
-            contacts.ny.push(o.normal.y);
+            contacts.nx.push(turn * o.normal.x);
+            contacts.ny.push(turn * o.normal.y);
             contacts.overlap_area.push(o.area);
             contacts.char_length.push(o.char_length);
             contacts.fn_total.push(o.fn_total);
@@ -954,6 +1039,19 @@ impl<'a> PairContext<'a> {
         };
         PairStatus::Touching
     }
+}
+
+/// The Z-order (Morton) index of cell (x, y): the bits of x and y interleaved, so that cells
+/// close in the plane are mostly close in the order.
+fn morton(x: u32, y: u32) -> u32 {
+    fn spread(v: u32) -> u32 {
+        let mut v = v & 0xFFFF;
+        v = (v | (v << 8)) & 0x00FF_00FF;
+        v = (v | (v << 4)) & 0x0F0F_0F0F;
+        v = (v | (v << 2)) & 0x3333_3333;
+        (v | (v << 1)) & 0x5555_5555
+    }
+    spread(x) | (spread(y) << 1)
 }
 
 /// Order of the Gear method's derivative arrays, re-exported for protocol code.

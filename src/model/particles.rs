@@ -9,11 +9,13 @@ pub const GEAR_ORDER: usize = 6;
 /// Generalised coordinates of one particle: x (m), y (m), φ (rad).
 pub type Coords = [f64; 3];
 
-/// All particles, structure of arrays indexed by row. Row order is id order: ids increase
-/// with insertion and removal keeps the order, so sorting by row sorts by id.
+/// All particles, structure of arrays indexed by row. Rows are in id order (ids increase with
+/// insertion and removal keeps the order) unless the engine has put them in spatial order
+/// (`Simulation::set_row_sort`); what it hands out (snapshots, contact history) is in id order
+/// either way.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Particles {
-    /// Persistent id, strictly increasing with row.
+    /// Persistent id, unique (increasing with row unless the rows were put in spatial order).
     pub id: Vec<u32>,
     /// Immovable floor particle.
     pub fixed: Vec<bool>,
@@ -67,7 +69,10 @@ impl Particles {
         position: Coords,
         velocity_scaled: Coords,
     ) {
-        debug_assert!(self.id.last().is_none_or(|&last| last < id), "ids must increase");
+        debug_assert!(
+            self.id.last().is_none_or(|&last| last != id),
+            "ids must be unique (the caller hands out increasing ones)"
+        );
         if self.vertex_offsets.is_empty() {
             self.vertex_offsets.push(0);
         }
@@ -116,6 +121,44 @@ impl Particles {
                 verts.extend_from_slice(&self.local_vertices[a..b]);
                 offsets.push(verts.len() as u32);
             }
+        }
+        self.vertex_offsets = offsets;
+        self.local_vertices = verts;
+    }
+}
+
+impl Particles {
+    /// True when the rows are in increasing id order.
+    pub fn in_id_order(&self) -> bool {
+        self.id.windows(2).all(|w| w[0] < w[1])
+    }
+
+    /// Puts the rows in the order `order` (new row r is old row `order[r]`, a permutation).
+    pub fn permute(&mut self, order: &[usize]) {
+        fn pick<T: Copy>(v: &mut Vec<T>, order: &[usize]) {
+            *v = order.iter().map(|&k| v[k]).collect();
+        }
+        debug_assert_eq!(order.len(), self.len());
+        pick(&mut self.id, order);
+        pick(&mut self.fixed, order);
+        for column in [
+            &mut self.area,
+            &mut self.mass,
+            &mut self.inertia,
+            &mut self.inv_mass,
+            &mut self.inv_inertia,
+            &mut self.radius,
+        ] {
+            pick(column, order);
+        }
+        for g in self.gear.iter_mut() {
+            pick(g, order);
+        }
+        let mut offsets = vec![0u32];
+        let mut verts = Vec::with_capacity(self.local_vertices.len());
+        for &k in order {
+            verts.extend_from_slice(self.local_vertices_of(k));
+            offsets.push(verts.len() as u32);
         }
         self.vertex_offsets = offsets;
         self.local_vertices = verts;

@@ -463,3 +463,75 @@ fn a_heap_with_its_rows_shuffled_moves_as_the_original() {
     }
     assert!(worst < 1e-9, "largest velocity difference {worst:e} (m/s or rad/s)");
 }
+
+/// A small settled heap for the row-order tests.
+fn small_heap() -> SimState {
+    sandpile::bench::build_settled_heap(150, 3, 1, &mut |_| {}).unwrap()
+}
+
+fn run_sorted(state: SimState, threads: usize, sort: Option<u64>, steps: u64) -> Simulation {
+    let params = EngineParams::default();
+    let dt = params.integrator.dt;
+    let mut sim = Simulation::new(state, params, threads);
+    sim.set_dt(dt);
+    sim.set_row_sort(sort);
+    for _ in 0..steps {
+        sim.step().unwrap();
+    }
+    sim
+}
+
+#[test]
+fn rows_in_spatial_order_move_as_in_id_order_and_are_handed_out_in_id_order() {
+    // Shuffled first, so that sorting has something to do.
+    let heap = sandpile::bench::shuffled(small_heap(), 4);
+    let mut plain = run_sorted(heap.clone(), 1, None, 200);
+    let mut sorted = run_sorted(heap, 1, Some(50), 200);
+    assert!(!sorted.state_view().particles.in_id_order(), "the rows were never reordered");
+    assert!(plain.state_view().particles.in_id_order());
+    let (a, b) = (plain.snapshot(), sorted.snapshot());
+    // Snapshots in id order with the lower id as i, whatever the rows' order.
+    assert_eq!(a.particles.id, b.particles.id);
+    assert!(b.particles.id.windows(2).all(|w| w[0] < w[1]));
+    let pairs = |s: &sandpile::model::snapshot::StateSnapshot| {
+        s.contacts.i.iter().zip(&s.contacts.j).map(|(&i, &j)| (i, j)).collect::<Vec<_>>()
+    };
+    assert_eq!(pairs(&a), pairs(&b));
+    assert!(pairs(&b).windows(2).all(|w| w[0] < w[1]) && pairs(&b).iter().all(|p| p.0 < p.1));
+    // The same motion to round-off (another order of summation, pairs evaluated the other way
+    // round); a lost history or a sign error would show at 1e-2 or more.
+    let worst =
+        |x: &[f64], y: &[f64]| x.iter().zip(y).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+    assert!(worst(&a.particles.vx, &b.particles.vx) < 1e-9);
+    assert!(worst(&a.particles.omega, &b.particles.omega) < 1e-9);
+    assert!(worst(&a.contacts.nx, &b.contacts.nx) < 1e-9);
+    let scale = a.contacts.fn_total.iter().cloned().fold(0.0, f64::max);
+    assert!(worst(&a.contacts.fx, &b.contacts.fx) < 1e-9 * scale);
+    assert!(worst(&a.contacts.ft, &b.contacts.ft) < 1e-9 * scale);
+    // The history handed out is sorted by key and holds the same contacts.
+    let (ca, cb) = (plain.into_state().contacts, sorted.state().contacts.clone());
+    assert!(cb.windows(2).all(|w| w[0].key < w[1].key));
+    assert_eq!(
+        ca.iter().map(|c| c.key).collect::<Vec<_>>(),
+        cb.iter().map(|c| c.key).collect::<Vec<_>>()
+    );
+}
+
+#[test]
+fn rows_in_spatial_order_give_the_same_bits_on_two_threads_and_after_a_resume() {
+    let heap = sandpile::bench::shuffled(small_heap(), 4);
+    let bits = |s: &SimState| -> Vec<u64> {
+        s.particles.gear.iter().flatten().flatten().map(|x| x.to_bits()).collect()
+    };
+    let one = run_sorted(heap.clone(), 1, Some(40), 200).into_state();
+    let two = run_sorted(heap.clone(), 2, Some(40), 200).into_state();
+    assert_eq!(bits(&one), bits(&two));
+    assert_eq!(one.contacts, two.contacts);
+    // Interrupted after 130 steps (between two sorts) and resumed from the saved state.
+    let first = run_sorted(heap, 1, Some(40), 130).into_state();
+    assert!(!first.particles.in_id_order());
+    let resumed = run_sorted(first, 1, Some(40), 70).into_state();
+    assert_eq!(resumed.particles.id, one.particles.id);
+    assert_eq!(bits(&resumed), bits(&one));
+    assert_eq!(resumed.contacts, one.contacts);
+}
