@@ -361,6 +361,20 @@ impl Simulation {
         self.rows_in_id_order = self.state.particles.in_id_order();
     }
 
+    /// The particles with their rows in id order: the state's own when they are, else a sorted
+    /// copy (for output that follows particles by row, e.g. history frames).
+    pub fn particles_in_id_order(&self) -> std::borrow::Cow<'_, Particles> {
+        let p = &self.state.particles;
+        if self.rows_in_id_order {
+            return std::borrow::Cow::Borrowed(p);
+        }
+        let mut order: Vec<usize> = (0..p.len()).collect();
+        order.sort_unstable_by_key(|&k| p.id[k]);
+        let mut sorted = p.clone();
+        sorted.permute(&order);
+        std::borrow::Cow::Owned(sorted)
+    }
+
     /// Sets the artificial drag rate (1/s); see [`EngineParams::drag_rate`].
     pub fn set_drag_rate(&mut self, rate: f64) {
         self.params.drag_rate = rate;
@@ -1053,6 +1067,12 @@ fn morton(x: u32, y: u32) -> u32 {
     }
     spread(x) | (spread(y) << 1)
 }
+
+/// Steps between spatial sorts of the rows in jobs ([`Simulation::set_row_sort`]): 0.02 s
+/// at Δt = 2e-6 s, often enough that particles poured in since and the heap's slow creep stay
+/// close to their neighbours in memory, and rarely enough that the sort and the neighbour-list
+/// rebuild after it (a few steps' worth at N = 6500) cost under 0.1 %.
+pub const ROW_SORT_EVERY: u64 = 10_000;
 
 /// Order of the Gear method's derivative arrays, re-exported for protocol code.
 pub const ORDER: usize = GEAR_ORDER;

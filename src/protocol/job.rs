@@ -328,6 +328,13 @@ struct Checkpoint {
     pre: Option<SimState>,
 }
 
+/// The engine of a job: its rows are kept in spatial order ([`crate::engine::ROW_SORT_EVERY`]).
+fn job_simulation(state: SimState, params: &EngineParams, threads: usize) -> Simulation {
+    let mut sim = Simulation::new(state, params.clone(), threads);
+    sim.set_row_sort(Some(crate::engine::ROW_SORT_EVERY));
+    sim
+}
+
 /// Runs (or resumes) a job to the end.
 pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobError> {
     let wall = Instant::now();
@@ -369,7 +376,7 @@ pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobErro
     let resumed_from = resumed.as_ref().map(|c| c.sim.time);
     let mut run = match resumed {
         Some(c) => Runner {
-            sim: Simulation::new(c.sim, params.clone(), ctl.threads),
+            sim: job_simulation(c.sim, &params, ctl.threads),
             retired: Retired::default(),
             rng: SimRng::from_state(&c.rng),
             stage: c.stage,
@@ -383,7 +390,7 @@ pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobErro
         },
         None => {
             let state = SimState { gravity: spec.gravity, ..Default::default() };
-            let mut sim = Simulation::new(state, params.clone(), ctl.threads);
+            let mut sim = job_simulation(state, &params, ctl.threads);
             let mut rng = SimRng::from_seed_u64(spec.seed);
             let floor_width = spec.pour.floor_width.unwrap_or_else(|| default_floor_width(spec));
             add_floor(&mut sim, &mut rng, &spec.shapes, floor_width)?;
@@ -717,7 +724,7 @@ impl Runner<'_> {
                                     let pre_step = pre.steps;
                                     let done = std::mem::replace(
                                         &mut self.sim,
-                                        Simulation::new(pre, self.params.clone(), ctl.threads),
+                                        job_simulation(pre, &self.params, ctl.threads),
                                     );
                                     let told = self.retired.warnings.len();
                                     self.retired.absorb(&done, pre_step);
@@ -768,13 +775,16 @@ impl Runner<'_> {
                 if (step - since) % every == 0 {
                     let st = self.sim.state_view();
                     let state = target.map_or("pre", |t| spec.relaxation.targets[t].name.as_str());
+                    // Frames list particles in id order (the recorder writes each particle's
+                    // corners once, when its id first appears).
+                    let particles = self.sim.particles_in_id_order();
                     ctl.sink.frame(&Frame {
                         position,
                         state,
                         phase,
                         time: st.time,
                         gravity: st.gravity,
-                        particles: &st.particles,
+                        particles: &particles,
                         gear_dt: st.gear_dt,
                     })?;
                 }

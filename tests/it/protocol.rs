@@ -23,6 +23,10 @@ pub fn small_spec(protocol: ProtocolKind, particles: u32) -> JobSpec {
     spec.pour.initial_speed = 0.2;
     spec.relaxation.ramp_time = 0.2;
     spec.rest.max_time = 5.0;
+    // As the study manifests do: a pile this small often keeps one or two polygons rocking on
+    // the floor or on a single neighbour for seconds (the contact law has no rolling
+    // resistance), which says nothing about the rest of the pile.
+    spec.rest.ignore_most_energetic = 2;
     spec
 }
 

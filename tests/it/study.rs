@@ -530,7 +530,9 @@ fn study_tiny_run_writes_the_layout_and_skips_done_jobs() {
     assert_eq!(record.spec, job.spec);
     assert_eq!(record.seed, job.spec.seed);
     assert_eq!(record.states.iter().map(|s| s.name.as_str()).collect::<Vec<_>>(), ["pre", "post"]);
-    assert!(record.states.iter().all(|s| s.angle_of_repose.mean_deg.is_some()));
+    // Recorded for every state: the triangle's base angles always; the flank fit needs three
+    // surface columns on each flank, which a 60-particle heap does not always have.
+    assert!(record.states.iter().all(|s| s.angle_of_repose.triangle_mean_deg.is_some()));
     assert_eq!(record.attempts.len(), 1);
     assert_eq!(record.attempts[0].reason, "new job");
     assert!(record.stage_seconds.narrow_phase > 0.0 && record.stage_seconds.output > 0.0);
