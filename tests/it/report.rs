@@ -1011,15 +1011,21 @@ fn report_quick_study_end_to_end() {
         assert!(md.contains(&format!("]({})", f.file)), "report lacks {}", f.file);
     }
     // Every group with data has all four methods and both states.
+    let mut with_derivative = Vec::new();
     for g in outcome.summary.groups.iter().filter(|g| g.jobs.used > 0) {
         assert_eq!(g.states.len(), 2, "{}", g.group);
         assert_eq!(g.strains[0].dip_uyy.len(), 5, "{}", g.group);
         // The derivative method (h and box means) has values in the bottom row.
-        for d in g.strains[0].dip_uyy.iter().filter(|d| {
+        let derivative = g.strains[0].dip_uyy.iter().filter(|d| {
             matches!(d.method, FieldMethod::Derivative | FieldMethod::DerivativeBoxMeans)
-        }) {
-            assert!(d.dip.sign != 0, "{}: no eligible {:?} box", g.group, d.method);
+        });
+        if derivative.clone().all(|d| d.dip.sign != 0) {
+            with_derivative.push(g.group.clone());
         }
     }
+    // In the point-source heaps at least: the line sources' flat 250-particle mounds are about
+    // two box rows high, and the forward difference needs eligible boxes beside and above (they
+    // had one such bottom-row box, or none, depending on round-off).
+    assert!(with_derivative.iter().any(|g| g == "point"), "derivative values in {with_derivative:?}");
     assert!(md.contains("## RVE-size convergence"));
 }
