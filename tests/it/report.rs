@@ -1026,6 +1026,9 @@ fn report_quick_study_end_to_end() {
     // In the point-source heaps at least: the line sources' flat 250-particle mounds are about
     // two box rows high, and the forward difference needs eligible boxes beside and above (they
     // had one such bottom-row box, or none, depending on round-off).
-    assert!(with_derivative.iter().any(|g| g == "point"), "derivative values in {with_derivative:?}");
+    assert!(
+        with_derivative.iter().any(|g| g == "point"),
+        "derivative values in {with_derivative:?}"
+    );
     assert!(md.contains("## RVE-size convergence"));
 }
