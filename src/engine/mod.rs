@@ -1,6 +1,9 @@
 //! The simulation engine: one time step of the polygon DEM, and the per-step scratch it needs.
 //!
 //! Stage order of a step (written down once, here):
+//! 0. **sort** — at step counts that are multiples of the row-sort interval (jobs:
+//!    [`ROW_SORT_EVERY`]), the rows are put in spatial order, so that touching particles sit
+//!    close in memory (see [`Simulation::set_row_sort`]);
 //! 1. **predict** — Gear predictor for every movable particle (x, y, φ and their derivatives);
 //! 2. **world vertices** — body-frame polygons placed at the predicted positions;
 //! 3. **broad phase** — rebuild the Verlet list only if a particle moved more than half the
