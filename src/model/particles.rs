@@ -97,37 +97,10 @@ impl Particles {
 
     /// Removes the rows for which `remove[row]` is true, keeping the order of the rest.
     pub fn retain_rows(&mut self, remove: &[bool]) {
-        retain_by_mask(&mut self.id, remove);
-        retain_by_mask(&mut self.fixed, remove);
-        for column in [
-            &mut self.area,
-            &mut self.mass,
-            &mut self.inertia,
-            &mut self.inv_mass,
-            &mut self.inv_inertia,
-            &mut self.radius,
-        ] {
-            retain_by_mask(column, remove);
-        }
-        for g in self.gear.iter_mut() {
-            retain_by_mask(g, remove);
-        }
-        let mut offsets = vec![0u32];
-        let mut verts = Vec::with_capacity(self.local_vertices.len());
-        for (row, &gone) in remove.iter().enumerate() {
-            if !gone {
-                let (a, b) =
-                    (self.vertex_offsets[row] as usize, self.vertex_offsets[row + 1] as usize);
-                verts.extend_from_slice(&self.local_vertices[a..b]);
-                offsets.push(verts.len() as u32);
-            }
-        }
-        self.vertex_offsets = offsets;
-        self.local_vertices = verts;
+        let kept: Vec<usize> = (0..self.len()).filter(|&k| !remove[k]).collect();
+        self.select_rows(&kept);
     }
-}
 
-impl Particles {
     /// True when the rows are in increasing id order.
     pub fn in_id_order(&self) -> bool {
         self.id.windows(2).all(|w| w[0] < w[1])
@@ -135,12 +108,17 @@ impl Particles {
 
     /// Puts the rows in the order `order` (new row r is old row `order[r]`, a permutation).
     pub fn permute(&mut self, order: &[usize]) {
-        fn pick<T: Copy>(v: &mut Vec<T>, order: &[usize]) {
-            *v = order.iter().map(|&k| v[k]).collect();
-        }
         debug_assert_eq!(order.len(), self.len());
-        pick(&mut self.id, order);
-        pick(&mut self.fixed, order);
+        self.select_rows(order);
+    }
+
+    /// Keeps the rows `rows`, in that order (new row r is old row `rows[r]`).
+    fn select_rows(&mut self, rows: &[usize]) {
+        fn pick<T: Copy>(v: &mut Vec<T>, rows: &[usize]) {
+            *v = rows.iter().map(|&k| v[k]).collect();
+        }
+        pick(&mut self.id, rows);
+        pick(&mut self.fixed, rows);
         for column in [
             &mut self.area,
             &mut self.mass,
@@ -149,29 +127,20 @@ impl Particles {
             &mut self.inv_inertia,
             &mut self.radius,
         ] {
-            pick(column, order);
+            pick(column, rows);
         }
         for g in self.gear.iter_mut() {
-            pick(g, order);
+            pick(g, rows);
         }
         let mut offsets = vec![0u32];
         let mut verts = Vec::with_capacity(self.local_vertices.len());
-        for &k in order {
+        for &k in rows {
             verts.extend_from_slice(self.local_vertices_of(k));
             offsets.push(verts.len() as u32);
         }
         self.vertex_offsets = offsets;
         self.local_vertices = verts;
     }
-}
-
-fn retain_by_mask<T>(v: &mut Vec<T>, remove: &[bool]) {
-    let mut row = 0;
-    v.retain(|_| {
-        let keep = !remove[row];
-        row += 1;
-        keep
-    });
 }
 
 /// History of one open contact, keyed by the ids of its pair (i < j).
