@@ -208,47 +208,25 @@ pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> Result<BenchRep
 /// the quick study's poured piles 0.08–0.12·N (median and mean, id distance of touching
 /// movable pairs), and of a random order N/3.
 pub fn shuffled(mut state: SimState, seed: u64) -> SimState {
-    use crate::model::particles::{pair_key, Particles, GEAR_ORDER};
-    let p = &state.particles;
-    let n = p.len();
+    let n = state.particles.len();
     let mut rng = crate::model::rng::SimRng::from_seed_u64(seed);
     let mut order: Vec<usize> = (0..n).collect();
     for k in (1..n).rev() {
         order.swap(k, rng.integer_in(0, k as u32) as usize);
     }
+    let p = &mut state.particles;
     let first_id = p.id.first().copied().unwrap_or(0);
-    let mut new_id = vec![0u32; n];
-    let mut q = Particles::default();
-    for (row, &k) in order.iter().enumerate() {
-        let id = first_id + row as u32;
-        new_id[k] = id;
-        let local = p.local_vertices_of(k);
-        q.push(
-            id,
-            p.fixed[k],
-            p.area[k],
-            p.mass[k],
-            p.inertia[k],
-            local,
-            p.gear[0][k],
-            p.gear[1][k],
-        );
-        for order in 2..GEAR_ORDER {
-            q.gear[order][row] = p.gear[order][k];
-        }
-        // Exactly the stored values, not recomputed ones.
-        (q.inv_mass[row], q.inv_inertia[row], q.radius[row]) =
-            (p.inv_mass[k], p.inv_inertia[k], p.radius[k]);
+    let new_id: std::collections::HashMap<u32, u32> =
+        order.iter().enumerate().map(|(row, &k)| (p.id[k], first_id + row as u32)).collect();
+    p.permute(&order);
+    for (row, id) in p.id.iter_mut().enumerate() {
+        *id = first_id + row as u32;
     }
-    let row_of_id: std::collections::HashMap<u32, usize> =
-        p.id.iter().enumerate().map(|(row, &id)| (id, row)).collect();
     for c in &mut state.contacts {
-        let (a, b) =
-            (new_id[row_of_id[&((c.key >> 32) as u32)]], new_id[row_of_id[&(c.key as u32)]]);
-        c.key = pair_key(a.min(b), a.max(b));
+        let (a, b) = (new_id[&((c.key >> 32) as u32)], new_id[&(c.key as u32)]);
+        c.key = crate::model::particles::pair_key(a, b);
     }
     state.contacts.sort_by_key(|c| c.key);
-    state.particles = q;
     state
 }
 

@@ -371,11 +371,19 @@ impl Simulation {
         if self.rows_in_id_order {
             return std::borrow::Cow::Borrowed(p);
         }
-        let mut order: Vec<usize> = (0..p.len()).collect();
-        order.sort_unstable_by_key(|&k| p.id[k]);
         let mut sorted = p.clone();
-        sorted.permute(&order);
+        sorted.permute(&self.rows_by_id());
         std::borrow::Cow::Owned(sorted)
+    }
+
+    /// The rows in increasing id order (0, 1, … while the rows are in id order).
+    fn rows_by_id(&self) -> Vec<usize> {
+        let p = &self.state.particles;
+        let mut rows: Vec<usize> = (0..p.len()).collect();
+        if !self.rows_in_id_order {
+            rows.sort_unstable_by_key(|&k| p.id[k]);
+        }
+        rows
     }
 
     /// Sets the artificial drag rate (1/s); see [`EngineParams::drag_rate`].
@@ -517,16 +525,13 @@ impl Simulation {
         s.velocity.resize(n, [0.0; 3]);
         // Cut the vertex and velocity arrays where the Gear runs start; each particle writes
         // only its own rows, so any split gives the same bits.
-        let mut pieces = Vec::with_capacity(cuts.len() - 1);
-        let (mut world, mut velocity) = (&mut s.world[..], &mut s.velocity[..]);
-        for (k0, rows) in gear_runs(&mut p.gear, &cuts) {
-            let k1 = k0 + rows[0].len();
-            let vertices = (offsets[k1] - offsets[k0]) as usize;
-            let (w, w_rest) = std::mem::take(&mut world).split_at_mut(vertices);
-            let (v, v_rest) = std::mem::take(&mut velocity).split_at_mut(k1 - k0);
-            pieces.push((k0, rows, w, v));
-            (world, velocity) = (w_rest, v_rest);
-        }
+        let vertex_cuts: Vec<usize> = cuts.iter().map(|&k| offsets[k] as usize).collect();
+        let pieces: Vec<_> = gear_runs(&mut p.gear, &cuts)
+            .into_iter()
+            .zip(split_at_cuts(&mut s.world, &vertex_cuts, 1))
+            .zip(split_at_cuts(&mut s.velocity, &cuts, 1))
+            .map(|(((k0, rows), w), v)| (k0, rows, w, v))
+            .collect();
         // A fixed particle is predicted too: its derivatives are zero, so it keeps its bits.
         let seconds =
             for_each_run(self.pool.as_deref(), pieces, |(k0, mut rows, world, velocity)| {
@@ -584,9 +589,8 @@ impl Simulation {
         contacts.clear();
         for (&(i, j), m) in self.scratch.list.pairs.iter().zip(&self.scratch.memory) {
             if m.area > 0.0 {
-                let (a, b) = (ids[i as usize], ids[j as usize]);
                 contacts.push(ContactMemory {
-                    key: pair_key(a.min(b), a.max(b)),
+                    key: pair_key(ids[i as usize], ids[j as usize]),
                     area: m.area,
                     spring: m.spring,
                 });
@@ -643,8 +647,7 @@ impl Simulation {
             }
             let (i, j) = (i as usize, j as usize);
             slot.damping = self.law.normal_damping_coefficient(p.inv_mass[i], p.inv_mass[j]);
-            let (a, b) = (p.id[i], p.id[j]);
-            let key = pair_key(a.min(b), a.max(b));
+            let key = pair_key(p.id[i], p.id[j]);
             if self.rows_in_id_order {
                 // Both sequences are sorted by key: one merge walk.
                 while c < contacts.len() && contacts[c].key < key {
@@ -817,11 +820,7 @@ impl Simulation {
         let mut velocity = Vec::with_capacity(p.len());
         let mut table = ParticleTable { vertex_offsets: vec![0], ..Default::default() };
         // Rows in id order, whatever order the engine keeps them in.
-        let mut rows: Vec<usize> = (0..p.len()).collect();
-        if !self.rows_in_id_order {
-            rows.sort_unstable_by_key(|&k| p.id[k]);
-        }
-        for &k in &rows {
+        for k in self.rows_by_id() {
             let q = p.gear[0][k];
             let v = p.gear[1][k];
             velocity.push([v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt]);
@@ -860,7 +859,7 @@ impl Simulation {
             })
             .collect();
         if !self.rows_in_id_order {
-            touching.sort_unstable_by_key(|&(a, b, _)| (a.min(b), a.max(b)));
+            touching.sort_unstable_by_key(|&(a, b, _)| pair_key(a, b));
         }
         for (id_i, id_j, pair) in touching {
             let o = &s.record[pair];

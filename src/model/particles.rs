@@ -154,8 +154,10 @@ pub struct ContactMemory {
     pub spring: f64,
 }
 
-/// Sort key of a contact between particles with ids a < b.
+/// Sort key of a contact between particles with ids a and b, in either order: `(lower << 32) |
+/// higher` (rows need not be in id order, so a pair's row order may not be its id order).
 #[inline(always)]
 pub fn pair_key(id_a: u32, id_b: u32) -> u64 {
-    ((id_a as u64) << 32) | id_b as u64
+    let (lower, higher) = (id_a.min(id_b), id_a.max(id_b));
+    ((lower as u64) << 32) | higher as u64
 }
