@@ -44,6 +44,9 @@ pub enum BenchError {
     /// The state after the timed steps cannot be stored.
     #[error(transparent)]
     Store(#[from] crate::store::StoreError),
+    /// The job checkpoint to time cannot be read.
+    #[error(transparent)]
+    Checkpoint(#[from] crate::protocol::JobError),
 }
 
 /// Bump when the packing recipe changes, so stale caches are not reused.
@@ -69,6 +72,10 @@ pub struct BenchConfig {
     /// Where to store the heap's state after the timed steps (particles and the contacts of
     /// the last step, as a job's recorded state), e.g. to compare two builds' forces.
     pub state_dir: Option<PathBuf>,
+    /// Time this job directory's checkpoint (a real pile, with its rows in the order the job
+    /// left them, its own material and Δt) instead of the built heap; `particles` and `seed`
+    /// are then unused.
+    pub checkpoint: Option<PathBuf>,
 }
 
 /// The benchmark's result, printed as one JSON line.
@@ -121,6 +128,21 @@ impl From<&StageTimes> for StageFractions {
 /// Runs the benchmark; `progress` receives human-readable lines.
 pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> Result<BenchReport, BenchError> {
     let setup = Instant::now();
+    if let Some(dir) = &cfg.checkpoint {
+        let (state, params) = crate::protocol::checkpointed_state(dir)?;
+        progress(&format!(
+            "timing the checkpoint of {} ({} particles at t = {:.3} s)",
+            dir.display(),
+            state.particles.len(),
+            state.time
+        ));
+        let dt = params.integrator.dt;
+        let state = match cfg.shuffle {
+            Some(seed) => shuffled(state, seed),
+            None => state,
+        };
+        return time_state(cfg, state, params, dt, false, setup, progress);
+    }
     let cache = cfg.cache_dir.as_ref().map(|d| {
         d.join(format!("packing-v{PACKING_VERSION}-n{}-seed{}.bin", cfg.particles, cfg.seed))
     });
@@ -142,10 +164,22 @@ pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> Result<BenchRep
         Some(seed) => shuffled(state, seed),
         None => state,
     };
-    let setup_seconds = setup.elapsed().as_secs_f64();
     let params = EngineParams::default();
     let dt = params.integrator.dt;
-    let mut state = state;
+    time_state(cfg, state, params, dt, cached, setup, progress)
+}
+
+/// Times `cfg.steps` steps of `state` at time step `dt` (s) after one untimed step.
+fn time_state(
+    cfg: &BenchConfig,
+    mut state: SimState,
+    params: EngineParams,
+    dt: f64,
+    cached: bool,
+    setup: Instant,
+    progress: &mut dyn FnMut(&str),
+) -> Result<BenchReport, BenchError> {
+    let setup_seconds = setup.elapsed().as_secs_f64();
     // The first sort falls on the untimed first step.
     state.steps = 0;
     let mut sim = Simulation::new(state, params, cfg.threads);

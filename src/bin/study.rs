@@ -184,6 +184,11 @@ enum Command {
         /// on the cached packing, the same input for any build).
         #[arg(long, value_name = "DIR")]
         state: Option<PathBuf>,
+        /// Time a running job's checkpoint instead of the built heap: a real pile, with its
+        /// rows in the order the job left them and its own material and Δt (the job
+        /// directory, e.g. OUTPUT/jobs/JOB_ID; --particles and --seed are then unused).
+        #[arg(long, value_name = "JOB_DIR")]
+        checkpoint: Option<PathBuf>,
     },
 }
 
@@ -344,6 +349,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
             shuffle,
             sort_every,
             state,
+            checkpoint,
         } => {
             let cache_dir = if no_cache {
                 None
@@ -363,6 +369,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
                 shuffle,
                 sort_every,
                 state_dir: state,
+                checkpoint,
             };
             let report = sandpile::bench::run(&cfg, &mut |line| eprintln!("{line}"))?;
             println!("{}", serde_json::to_string(&report)?);

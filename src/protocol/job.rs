@@ -328,6 +328,38 @@ struct Checkpoint {
     pre: Option<SimState>,
 }
 
+/// The engine state and engine parameters of the newest usable checkpoint of a job (in
+/// `job_dir`), as it was when written: e.g. to time the engine on a real pile
+/// (`study bench --checkpoint`). Errors name the directory when it holds none.
+pub fn checkpointed_state(job_dir: &std::path::Path) -> Result<(SimState, EngineParams), JobError> {
+    let store = CheckpointStore::new(job_dir);
+    let loaded = store.load()?.ok_or_else(|| {
+        JobError::Invalid(format!(
+            "{} holds no checkpoint (checkpoint.bin or checkpoint.prev.bin); a job keeps one \
+             only while it runs",
+            job_dir.display()
+        ))
+    })?;
+    let c = postcard::from_bytes::<Checkpoint>(&loaded.payload)
+        .ok()
+        .filter(|c| c.version == CHECKPOINT_VERSION)
+        .ok_or_else(|| {
+            JobError::Invalid(format!(
+                "the checkpoint in {} was written by another version of sandpile",
+                job_dir.display()
+            ))
+        })?;
+    let spec: JobSpec = serde_json::from_str(&c.spec_json).map_err(|e| {
+        JobError::Invalid(format!(
+            "the checkpoint in {} has an unreadable job spec: {e}",
+            job_dir.display()
+        ))
+    })?;
+    let params =
+        EngineParams { material: spec.material, integrator: spec.integrator, drag_rate: 0.0 };
+    Ok((c.sim, params))
+}
+
 /// The engine of a job: its rows are kept in spatial order ([`crate::engine::ROW_SORT_EVERY`]).
 fn job_simulation(state: SimState, params: &EngineParams, threads: usize) -> Simulation {
     let mut sim = Simulation::new(state, params.clone(), threads);

@@ -15,8 +15,8 @@ mod repose;
 pub use balance::{balance, unbalanced_ratios, Balance, BALANCE_PERCENTILE};
 pub use frames::{Frame, FramePosition};
 pub use job::{
-    check_time_step, run_job, sum_phase_costs, JobControl, JobError, JobOutput, Phase, PhaseCost,
-    Progress, RecordedState, SinkError, StateSink,
+    check_time_step, checkpointed_state, run_job, sum_phase_costs, JobControl, JobError, JobOutput,
+    Phase, PhaseCost, Progress, RecordedState, SinkError, StateSink,
 };
 pub use pour::default_floor_width;
 pub use repose::{angle_of_repose, AngleOfRepose};

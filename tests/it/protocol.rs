@@ -482,3 +482,44 @@ fn a_job_with_two_targets_counts_the_steps_of_every_target() {
     assert_eq!(resumed.len(), 2, "the resumed run records the two targets");
     assert_eq!(out.steps, steps_from_times(&states, dt, true));
 }
+
+/// `study bench --checkpoint` times a running job's checkpoint: the state and material it
+/// reads are the job's own, and a directory without one is refused with its name.
+#[test]
+fn a_job_checkpoint_can_be_read_back_and_timed() {
+    let mut spec = small_spec(ProtocolKind::PointSource, 40);
+    spec.material.friction = 0.4;
+    let dir = tempfile::tempdir().unwrap();
+    let store = CheckpointStore::new(dir.path());
+    // Checkpoints as often as the job checks its clock; killed while pouring.
+    let killed = run_with_interval(&spec, Some(&store), Some(40_000), Duration::ZERO);
+    assert!(matches!(killed, Err(JobError::Aborted)));
+    let (state, params) = sandpile::protocol::checkpointed_state(dir.path()).unwrap();
+    assert_eq!(params.material.friction, 0.4);
+    assert_eq!(params.integrator.dt, spec.integrator.dt);
+    let movable = state.particles.fixed.iter().filter(|f| !**f).count();
+    assert!(movable > 0 && movable < 40, "{movable} movable particles while pouring");
+    assert!(state.time > 0.0);
+
+    let cfg = sandpile::bench::BenchConfig {
+        particles: 0,
+        steps: 20,
+        threads: 1,
+        seed: 0,
+        cache_dir: None,
+        shuffle: None,
+        sort_every: None,
+        state_dir: None,
+        checkpoint: Some(dir.path().to_owned()),
+    };
+    let report = sandpile::bench::run(&cfg, &mut |_| {}).unwrap();
+    assert_eq!(report.particles, movable);
+    assert_eq!(report.dt, spec.integrator.dt);
+
+    let empty = tempfile::tempdir().unwrap();
+    let err = sandpile::protocol::checkpointed_state(empty.path()).unwrap_err().to_string();
+    assert!(
+        err.contains(&empty.path().display().to_string()) && err.contains("no checkpoint"),
+        "{err}"
+    );
+}
