@@ -76,6 +76,9 @@ pub struct BenchConfig {
     /// left them, its own material and Δt) instead of the built heap; `particles` and `seed`
     /// are then unused.
     pub checkpoint: Option<PathBuf>,
+    /// Run the hot loops as built for any x86-64 even where the processor has AVX2
+    /// ([`crate::engine::Isa`]; the same bits), to time what the AVX2 copy gains.
+    pub baseline_isa: bool,
 }
 
 /// The benchmark's result, printed as one JSON line.
@@ -102,6 +105,8 @@ pub struct BenchReport {
     /// Seconds spent building (or loading) the packing.
     pub setup_seconds: f64,
     pub packing_cached: bool,
+    /// The instruction set the hot loops ran with ("avx2" or "baseline").
+    pub isa: String,
 }
 
 /// Fractions of the step time per stage.
@@ -185,6 +190,9 @@ fn time_state(
     let mut sim = Simulation::new(state, params, cfg.threads);
     sim.set_dt(dt);
     sim.set_row_sort(cfg.sort_every);
+    if cfg.baseline_isa {
+        sim.set_isa(crate::engine::Isa::BASELINE);
+    }
     // One step outside the timing builds the neighbour list.
     sim.step()?;
     let rebuilds_before = sim.neighbour_rebuilds();
@@ -229,6 +237,7 @@ fn time_state(
         narrow_phase,
         setup_seconds,
         packing_cached: cached,
+        isa: sim.isa().name().to_owned(),
     })
 }
 

@@ -189,6 +189,10 @@ enum Command {
         /// directory, e.g. OUTPUT/jobs/JOB_ID; --particles and --seed are then unused).
         #[arg(long, value_name = "JOB_DIR")]
         checkpoint: Option<PathBuf>,
+        /// Run the hot loops as built for any x86-64 even where the processor has AVX2 (the
+        /// same bits), to time what the AVX2 copy gains.
+        #[arg(long)]
+        baseline_isa: bool,
     },
 }
 
@@ -350,6 +354,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
             sort_every,
             state,
             checkpoint,
+            baseline_isa,
         } => {
             let cache_dir = if no_cache {
                 None
@@ -370,6 +375,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
                 sort_every,
                 state_dir: state,
                 checkpoint,
+                baseline_isa,
             };
             let report = sandpile::bench::run(&cfg, &mut |line| eprintln!("{line}"))?;
             println!("{}", serde_json::to_string(&report)?);

@@ -26,12 +26,16 @@ pub mod broad_phase;
 pub mod contact_law;
 pub mod floor;
 pub mod gear;
+pub mod isa;
 pub mod runs;
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
+
+pub use isa::Isa;
+use isa::Kernel;
 
 use crate::geometry::{self, Overlap, SupportHint};
 use crate::math::{vec2, Vec2};
@@ -172,6 +176,8 @@ pub struct Simulation {
     row_sort_every: Option<u64>,
     /// False when the rows are not in id order (after a spatial sort, or a state saved so).
     rows_in_id_order: bool,
+    /// The compiled copy the hot loops run (the best this processor has; same bits).
+    isa: Isa,
     /// Wall time per stage so far.
     pub times: StageTimes,
     /// Warnings raised so far (e.g. a time step close to the stability limit).
@@ -266,9 +272,20 @@ impl Simulation {
             memory_live: false,
             row_sort_every: None,
             rows_in_id_order,
+            isa: Isa::detect(),
             times: StageTimes::default(),
             warnings: Vec::new(),
         }
+    }
+
+    /// The instruction set the hot loops run with ([`Isa::detect`] unless set).
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Runs the hot loops with `isa` (e.g. [`Isa::BASELINE`], to compare; the same bits).
+    pub fn set_isa(&mut self, isa: Isa) {
+        self.isa = isa;
     }
 
     /// The parameters.
@@ -533,28 +550,10 @@ impl Simulation {
             .map(|(((k0, rows), w), v)| (k0, rows, w, v))
             .collect();
         // A fixed particle is predicted too: its derivatives are zero, so it keeps its bits.
-        let seconds =
-            for_each_run(self.pool.as_deref(), pieces, |(k0, mut rows, world, velocity)| {
-                let base = offsets[k0] as usize;
-                let len = rows[0].len();
-                for b0 in (0..len).step_by(GEAR_BLOCK) {
-                    let b1 = (b0 + GEAR_BLOCK).min(len);
-                    gear::predict_flat(flat_rows(&mut rows, b0, b1));
-                    for dk in b0..b1 {
-                        let k = k0 + dk;
-                        let (q, v) = (rows[0][dk], rows[1][dk]);
-                        velocity[dk] = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
-                        let (sin, cos) = crate::math::sin_cos(q[2]);
-                        let (a, b) = (offsets[k] as usize, offsets[k + 1] as usize);
-                        for (w, l) in world[a - base..b - base].iter_mut().zip(&local[a..b]) {
-                            *w = vec2(
-                                q[0] + cos * l[0] - sin * l[1],
-                                q[1] + sin * l[0] + cos * l[1],
-                            );
-                        }
-                    }
-                }
-            });
+        let isa = self.isa;
+        let seconds = for_each_run(self.pool.as_deref(), pieces, |(k0, rows, world, velocity)| {
+            isa.run(PredictRun { k0, rows, world, velocity, offsets, local, inv_dt })
+        });
         self.splits.predict.update(&cuts, &seconds);
     }
 
@@ -711,19 +710,15 @@ impl Simulation {
         // The minimum is the same whatever order the runs finish in.
         let first_contained = AtomicUsize::new(usize::MAX);
         let touching = AtomicUsize::new(0);
+        let isa = self.isa;
         let seconds = for_each_run(
             self.pool.as_deref(),
             pieces,
             |((((start, pairs), memory), status), (end_load, record))| {
-                let mut run_touching = 0;
-                for (k, &(i, j)) in pairs.iter().enumerate() {
-                    let loads = &mut end_load[2 * k..2 * k + 2];
-                    status[k] =
-                        ctx.evaluate(i as usize, j as usize, &mut memory[k], loads, &mut record[k]);
-                    run_touching += usize::from(status[k] == PairStatus::Touching);
-                    if status[k] == PairStatus::Contained {
-                        first_contained.fetch_min(start + k, Ordering::Relaxed);
-                    }
+                let run = PairRun { ctx: &ctx, pairs, memory, status, end_load, record };
+                let (run_touching, contained) = isa.run(run);
+                if let Some(k) = contained {
+                    first_contained.fetch_min(start + k, Ordering::Relaxed);
                 }
                 touching.fetch_add(run_touching, Ordering::Relaxed);
             },
@@ -760,33 +755,21 @@ impl Simulation {
         let pieces = gear_runs(&mut p.gear, &cuts);
         // Elementwise per particle: any split gives the same bits.
         // A fixed particle gets zero acceleration: with its zero derivatives it keeps its bits.
-        let seconds = for_each_run(self.pool.as_deref(), pieces, |(k0, mut rows)| {
-            let len = rows[0].len();
-            let mut accel = [[0.0; 3]; GEAR_BLOCK];
-            for b0 in (0..len).step_by(GEAR_BLOCK) {
-                let b1 = (b0 + GEAR_BLOCK).min(len);
-                for (dk, a) in (b0..b1).zip(&mut accel) {
-                    let k = k0 + dk;
-                    if fixed[k] {
-                        *a = [0.0; 3];
-                        continue;
-                    }
-                    // Before the first rebuild there are no pairs (and no ends).
-                    let force = if ends_start.len() > k + 1 {
-                        load_on(k, ends_start, ends, end_load)
-                    } else {
-                        [0.0; 3]
-                    };
-                    let v = velocity[k];
-                    *a = [
-                        force[0] * inv_mass[k] - drag * v[0],
-                        force[1] * inv_mass[k] - g - drag * v[1],
-                        force[2] * inv_inertia[k] - drag * v[2],
-                    ];
-                }
-                let accel = accel[..b1 - b0].as_flattened();
-                gear::correct_flat(flat_rows(&mut rows, b0, b1), accel, half_dt2);
-            }
+        let isa = self.isa;
+        let inputs = CorrectInputs {
+            end_load,
+            ends_start,
+            ends,
+            velocity,
+            inv_mass,
+            inv_inertia,
+            fixed,
+            drag,
+            gravity: g,
+            half_dt2,
+        };
+        let seconds = for_each_run(self.pool.as_deref(), pieces, |(k0, rows)| {
+            isa.run(CorrectRun { k0, rows, inputs: &inputs })
         });
         self.splits.correct.update(&cuts, &seconds);
     }
@@ -946,6 +929,135 @@ impl Simulation {
             ns_per_polygon_rejected: time(&classes[1]),
             ns_per_touching: time(&classes[2]),
         }
+    }
+}
+
+/// One thread's run of the predictor: rows `k0..` (their six Gear slices), with the world
+/// vertices and velocities it writes for them.
+struct PredictRun<'a> {
+    k0: usize,
+    rows: [&'a mut [Coords]; GEAR_ORDER],
+    world: &'a mut [Vec2],
+    velocity: &'a mut [Coords],
+    offsets: &'a [u32],
+    local: &'a [[f64; 2]],
+    /// 1/Δt of the Gear derivatives, 1/s.
+    inv_dt: f64,
+}
+
+impl Kernel for PredictRun<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        let PredictRun { k0, mut rows, world, velocity, offsets, local, inv_dt } = self;
+        let base = offsets[k0] as usize;
+        let len = rows[0].len();
+        for b0 in (0..len).step_by(GEAR_BLOCK) {
+            let b1 = (b0 + GEAR_BLOCK).min(len);
+            gear::predict_flat(flat_rows(&mut rows, b0, b1));
+            for dk in b0..b1 {
+                let k = k0 + dk;
+                let (q, v) = (rows[0][dk], rows[1][dk]);
+                velocity[dk] = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
+                let (sin, cos) = crate::math::sin_cos(q[2]);
+                let (a, b) = (offsets[k] as usize, offsets[k + 1] as usize);
+                for (w, l) in world[a - base..b - base].iter_mut().zip(&local[a..b]) {
+                    *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
+                }
+            }
+        }
+    }
+}
+
+/// What the corrector reads besides the Gear rows (shared by every run).
+struct CorrectInputs<'a> {
+    end_load: &'a [EndLoad],
+    ends_start: &'a [u32],
+    ends: &'a [u32],
+    velocity: &'a [Coords],
+    inv_mass: &'a [f64],
+    inv_inertia: &'a [f64],
+    fixed: &'a [bool],
+    /// Artificial drag rate, 1/s.
+    drag: f64,
+    /// Gravity, m/s².
+    gravity: f64,
+    /// Δt²/2, s².
+    half_dt2: f64,
+}
+
+/// One thread's run of the corrector: rows `k0..` (their six Gear slices).
+struct CorrectRun<'a> {
+    k0: usize,
+    rows: [&'a mut [Coords]; GEAR_ORDER],
+    inputs: &'a CorrectInputs<'a>,
+}
+
+impl Kernel for CorrectRun<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        let CorrectRun { k0, mut rows, inputs: c } = self;
+        let len = rows[0].len();
+        let mut accel = [[0.0; 3]; GEAR_BLOCK];
+        for b0 in (0..len).step_by(GEAR_BLOCK) {
+            let b1 = (b0 + GEAR_BLOCK).min(len);
+            for (dk, a) in (b0..b1).zip(&mut accel) {
+                let k = k0 + dk;
+                if c.fixed[k] {
+                    *a = [0.0; 3];
+                    continue;
+                }
+                // Before the first rebuild there are no pairs (and no ends).
+                let force = if c.ends_start.len() > k + 1 {
+                    load_on(k, c.ends_start, c.ends, c.end_load)
+                } else {
+                    [0.0; 3]
+                };
+                let v = c.velocity[k];
+                *a = [
+                    force[0] * c.inv_mass[k] - c.drag * v[0],
+                    force[1] * c.inv_mass[k] - c.gravity - c.drag * v[1],
+                    force[2] * c.inv_inertia[k] - c.drag * v[2],
+                ];
+            }
+            let accel = accel[..b1 - b0].as_flattened();
+            gear::correct_flat(flat_rows(&mut rows, b0, b1), accel, c.half_dt2);
+        }
+    }
+}
+
+/// One thread's run of the narrow phase: its candidate pairs and the slots it writes, pair by
+/// pair.
+struct PairRun<'a, 'c> {
+    ctx: &'a PairContext<'c>,
+    pairs: &'a [(u32, u32)],
+    memory: &'a mut [PairMemory],
+    status: &'a mut [PairStatus],
+    end_load: &'a mut [EndLoad],
+    record: &'a mut [PairRecord],
+}
+
+impl Kernel for PairRun<'_, '_> {
+    /// Touching pairs, and the run's first pair where one polygon contains the other.
+    type Output = (usize, Option<usize>);
+
+    #[inline(always)]
+    fn run(self) -> (usize, Option<usize>) {
+        let PairRun { ctx, pairs, memory, status, end_load, record } = self;
+        let mut touching = 0;
+        let mut contained = None;
+        for (k, &(i, j)) in pairs.iter().enumerate() {
+            let loads = &mut end_load[2 * k..2 * k + 2];
+            status[k] = ctx.evaluate(i as usize, j as usize, &mut memory[k], loads, &mut record[k]);
+            touching += usize::from(status[k] == PairStatus::Touching);
+            if status[k] == PairStatus::Contained && contained.is_none() {
+                contained = Some(k);
+            }
+        }
+        (touching, contained)
     }
 }
 

@@ -535,3 +535,36 @@ fn rows_in_spatial_order_give_the_same_bits_on_two_threads_and_after_a_resume() 
     assert_eq!(bits(&resumed), bits(&one));
     assert_eq!(resumed.contacts, one.contacts);
 }
+
+/// The hot loops compiled for the processor's best instruction set (AVX2 on most x86-64) give
+/// the bits of the baseline build, on one thread and two, with the rows sorted too. On a
+/// processor without AVX2 both runs are the baseline and the test checks only that.
+#[test]
+fn the_hot_loops_give_the_same_bits_on_every_instruction_set() {
+    use sandpile::engine::Isa;
+    let heap = sandpile::bench::shuffled(small_heap(), 9);
+    let run = |isa: Isa, threads: usize| {
+        let params = EngineParams::default();
+        let dt = params.integrator.dt;
+        let mut sim = Simulation::new(heap.clone(), params, threads);
+        sim.set_dt(dt);
+        sim.set_row_sort(Some(60));
+        sim.set_isa(isa);
+        assert_eq!(sim.isa(), isa);
+        for _ in 0..150 {
+            sim.step().unwrap();
+        }
+        sim.into_state()
+    };
+    let bits = |s: &SimState| -> Vec<u64> {
+        s.particles.gear.iter().flatten().flatten().map(|x| x.to_bits()).collect()
+    };
+    eprintln!("best instruction set here: {}", Isa::detect().name());
+    let base = run(Isa::BASELINE, 1);
+    assert!(!base.contacts.is_empty());
+    for (isa, threads) in [(Isa::detect(), 1), (Isa::detect(), 2), (Isa::BASELINE, 2)] {
+        let other = run(isa, threads);
+        assert_eq!(bits(&base), bits(&other), "{} on {threads} thread(s)", isa.name());
+        assert_eq!(base.contacts, other.contacts, "{} on {threads} thread(s)", isa.name());
+    }
+}

@@ -511,6 +511,7 @@ fn a_job_checkpoint_can_be_read_back_and_timed() {
         sort_every: None,
         state_dir: None,
         checkpoint: Some(dir.path().to_owned()),
+        baseline_isa: false,
     };
     let report = sandpile::bench::run(&cfg, &mut |_| {}).unwrap();
     assert_eq!(report.particles, movable);
