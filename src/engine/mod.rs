@@ -908,17 +908,13 @@ impl Simulation {
             };
             classes[class].push((i, j, *m));
         }
+        // Timed with the instruction set the step runs with.
         let time = |pairs: &[(usize, usize, PairMemory)]| {
             if pairs.is_empty() {
                 return 0.0;
             }
-            let (mut loads, mut record) = ([[0.0; 3]; 2], PairRecord::default());
             let start = Instant::now();
-            for _ in 0..repeats.max(1) {
-                for &(i, j, mut m) in pairs {
-                    std::hint::black_box(ctx.evaluate(i, j, &mut m, &mut loads, &mut record));
-                }
-            }
+            self.isa.run(CensusRun { ctx: &ctx, pairs, repeats: repeats.max(1) });
             start.elapsed().as_secs_f64() * 1e9 / (pairs.len() * repeats.max(1)) as f64
         };
         NarrowPhaseCensus {
@@ -1058,6 +1054,28 @@ impl Kernel for PairRun<'_, '_> {
             }
         }
         (touching, contained)
+    }
+}
+
+/// The census's timing loop: `pairs` (rows and history) evaluated `repeats` times, results
+/// discarded.
+struct CensusRun<'a, 'c> {
+    ctx: &'a PairContext<'c>,
+    pairs: &'a [(usize, usize, PairMemory)],
+    repeats: usize,
+}
+
+impl Kernel for CensusRun<'_, '_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        let (mut loads, mut record) = ([[0.0; 3]; 2], PairRecord::default());
+        for _ in 0..self.repeats {
+            for &(i, j, mut m) in self.pairs {
+                std::hint::black_box(self.ctx.evaluate(i, j, &mut m, &mut loads, &mut record));
+            }
+        }
     }
 }
 
