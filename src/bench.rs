@@ -107,6 +107,39 @@ pub struct BenchReport {
     pub packing_cached: bool,
     /// The instruction set the hot loops ran with ("avx2" or "baseline").
     pub isa: String,
+    /// On two or more threads, per parallel stage: how much of the stage's wall time its
+    /// threads were busy (`busy`: summed run time / (threads × stage wall time)) and how even
+    /// its runs were (`balance`: mean run / slowest run); `None` on one thread.
+    pub parallel: Option<ParallelEfficiency>,
+}
+
+/// [`BenchReport::parallel`].
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ParallelEfficiency {
+    pub predict: StageEfficiency,
+    pub narrow_phase: StageEfficiency,
+    pub correct: StageEfficiency,
+}
+
+/// One stage's share of busy threads and evenness of runs (both 1 when perfect).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StageEfficiency {
+    pub busy: f64,
+    pub balance: f64,
+}
+
+impl ParallelEfficiency {
+    fn new(runs: &crate::engine::ParallelTimes, wall: &StageTimes, threads: usize) -> Self {
+        let stage = |r: &crate::engine::RunTimes, wall: std::time::Duration| StageEfficiency {
+            busy: r.busy / (threads as f64 * wall.as_secs_f64()).max(1e-300),
+            balance: r.busy / (threads as f64 * r.slowest).max(1e-300),
+        };
+        Self {
+            predict: stage(&runs.predict, wall.predict),
+            narrow_phase: stage(&runs.narrow_phase, wall.narrow_phase),
+            correct: stage(&runs.correct, wall.correct),
+        }
+    }
 }
 
 /// Fractions of the step time per stage.
@@ -197,6 +230,7 @@ fn time_state(
     sim.step()?;
     let rebuilds_before = sim.neighbour_rebuilds();
     sim.times = StageTimes::default();
+    sim.parallel = Default::default();
     progress(&format!("timing {} steps at dt = {dt:e} s on {} thread(s)", cfg.steps, cfg.threads));
     let start = Instant::now();
     let mut contacts_seen = 0u64;
@@ -238,6 +272,8 @@ fn time_state(
         setup_seconds,
         packing_cached: cached,
         isa: sim.isa().name().to_owned(),
+        parallel: (cfg.threads > 1)
+            .then(|| ParallelEfficiency::new(&sim.parallel, &sim.times, cfg.threads)),
     })
 }
 

@@ -8,6 +8,15 @@
 
 use crate::model::particles::Coords;
 
+/// True when position `p` lies more than sqrt(`limit`) from `reference`, or is not finite (a
+/// non-finite position asks for a rebuild, where it is caught).
+#[inline(always)]
+pub fn moved_beyond(p: &Coords, reference: &[f64; 2], limit: f64) -> bool {
+    let (dx, dy) = (p[0] - reference[0], p[1] - reference[1]);
+    let d2 = dx * dx + dy * dy;
+    d2.is_nan() || d2 > limit
+}
+
 /// Verlet neighbour list over particle rows.
 #[derive(Debug, Default, Clone)]
 pub struct NeighbourList {
@@ -42,12 +51,16 @@ impl NeighbourList {
             return true;
         }
         let limit = 0.25 * self.skin * self.skin;
-        positions.iter().zip(&self.reference).any(|(p, r)| {
-            let (dx, dy) = (p[0] - r[0], p[1] - r[1]);
-            // A non-finite position also asks for a rebuild (where it is caught).
-            let d2 = dx * dx + dy * dy;
-            d2.is_nan() || d2 > limit
-        })
+        positions.iter().zip(&self.reference).any(|(p, r)| moved_beyond(p, r, limit))
+    }
+
+    /// What [`NeighbourList::needs_rebuild`] compares, for a caller that checks the
+    /// displacements itself while it has the positions at hand: the positions at the last
+    /// rebuild and the squared displacement (m²) beyond which the list is stale; `None` when
+    /// the list is stale anyway (or was built for another particle count `n`).
+    pub fn displacement_check(&self, n: usize) -> Option<(&[[f64; 2]], f64)> {
+        (self.valid && self.reference.len() == n)
+            .then(|| (&self.reference[..], 0.25 * self.skin * self.skin))
     }
 
     /// Rebuilds the candidate list from scratch.

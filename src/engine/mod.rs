@@ -29,7 +29,7 @@ pub mod gear;
 pub mod isa;
 pub mod runs;
 
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use serde::{Deserialize, Serialize};
@@ -93,6 +93,32 @@ impl StageTimes {
     pub fn total(&self) -> Duration {
         self.predict + self.broad_phase + self.narrow_phase + self.correct
     }
+}
+
+/// Time inside the parallel runs of one stage, summed over steps (not part of the physics):
+/// with [`StageTimes`], where two threads lose time (waiting for the slower run, or handing
+/// the runs out).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RunTimes {
+    /// Seconds of every run, summed over the runs.
+    pub busy: f64,
+    /// Seconds of the slowest run of each step.
+    pub slowest: f64,
+}
+
+impl RunTimes {
+    fn add(&mut self, seconds: &[f64]) {
+        self.busy += seconds.iter().sum::<f64>();
+        self.slowest += seconds.iter().cloned().fold(0.0, f64::max);
+    }
+}
+
+/// [`RunTimes`] of the three parallel stages (zero on one thread: a single run is not timed).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ParallelTimes {
+    pub predict: RunTimes,
+    pub narrow_phase: RunTimes,
+    pub correct: RunTimes,
 }
 
 /// What the narrow phase applied to one end of a pair this step: force (N/m) and torque about
@@ -180,6 +206,8 @@ pub struct Simulation {
     isa: Isa,
     /// Wall time per stage so far.
     pub times: StageTimes,
+    /// Time inside the parallel runs so far (two or more threads).
+    pub parallel: ParallelTimes,
     /// Warnings raised so far (e.g. a time step close to the stability limit).
     pub warnings: Vec<String>,
 }
@@ -274,6 +302,7 @@ impl Simulation {
             rows_in_id_order,
             isa: Isa::detect(),
             times: StageTimes::default(),
+            parallel: ParallelTimes::default(),
             warnings: Vec::new(),
         }
     }
@@ -507,9 +536,13 @@ impl Simulation {
         if self.row_sort_every.is_some_and(|k| self.state.steps % k == 0) {
             self.sort_rows();
         }
-        self.predict();
+        let stale = self.predict();
+        if cfg!(any(test, debug_assertions)) {
+            let full = self.scratch.list.needs_rebuild(&self.state.particles.gear[0]);
+            assert_eq!(stale, full, "the predictor's displacement check disagrees");
+        }
         let after_predict = Instant::now();
-        if self.scratch.list.needs_rebuild(&self.state.particles.gear[0]) {
+        if stale {
             self.check_positions()?;
             self.rebuild_neighbours();
         }
@@ -530,8 +563,9 @@ impl Simulation {
     }
 
     /// Gear predictor for every movable particle, then its predicted velocity and world-frame
-    /// vertices (one pass, so each row is still in cache).
-    fn predict(&mut self) {
+    /// vertices (one pass, so each row is still in cache); returns whether the neighbour list
+    /// must be rebuilt ([`NeighbourList::needs_rebuild`] of the predicted positions).
+    fn predict(&mut self) -> bool {
         let n = self.state.particles.len();
         let cuts = self.splits.predict.cuts(n);
         let inv_dt = 1.0 / self.state.gear_dt;
@@ -550,11 +584,21 @@ impl Simulation {
             .map(|(((k0, rows), w), v)| (k0, rows, w, v))
             .collect();
         // A fixed particle is predicted too: its derivatives are zero, so it keeps its bits.
+        // Each run also checks its rows' displacements for the broad phase, so that no serial
+        // pass over the particles separates this stage from the narrow phase (on two threads
+        // the other thread would fall asleep in it).
+        let check = s.list.displacement_check(n);
+        let moved = AtomicBool::new(check.is_none());
         let isa = self.isa;
         let seconds = for_each_run(self.pool.as_deref(), pieces, |(k0, rows, world, velocity)| {
-            isa.run(PredictRun { k0, rows, world, velocity, offsets, local, inv_dt })
+            let run = PredictRun { k0, rows, world, velocity, offsets, local, inv_dt, check };
+            if isa.run(run) {
+                moved.store(true, Ordering::Relaxed);
+            }
         });
         self.splits.predict.update(&cuts, &seconds);
+        self.parallel.predict.add(&seconds);
+        moved.into_inner()
     }
 
     fn check_positions(&self) -> Result<(), EngineError> {
@@ -725,6 +769,7 @@ impl Simulation {
         );
         s.touching = touching.into_inner();
         self.splits.narrow.update(&cuts, &seconds);
+        self.parallel.narrow_phase.add(&seconds);
         Some(first_contained.into_inner()).filter(|&k| k != usize::MAX)
     }
 
@@ -772,6 +817,7 @@ impl Simulation {
             isa.run(CorrectRun { k0, rows, inputs: &inputs })
         });
         self.splits.correct.update(&cuts, &seconds);
+        self.parallel.correct.add(&seconds);
     }
 
     /// Kinetic energy (translation and rotation) of the particle in row `k`, J/m.
@@ -939,14 +985,19 @@ struct PredictRun<'a> {
     local: &'a [[f64; 2]],
     /// 1/Δt of the Gear derivatives, 1/s.
     inv_dt: f64,
+    /// Positions at the last neighbour-list rebuild (all rows) and the squared displacement
+    /// that makes the list stale ([`NeighbourList::displacement_check`]).
+    check: Option<(&'a [[f64; 2]], f64)>,
 }
 
 impl Kernel for PredictRun<'_> {
-    type Output = ();
+    /// Whether a row moved far enough to make the neighbour list stale.
+    type Output = bool;
 
     #[inline(always)]
-    fn run(self) {
-        let PredictRun { k0, mut rows, world, velocity, offsets, local, inv_dt } = self;
+    fn run(self) -> bool {
+        let PredictRun { k0, mut rows, world, velocity, offsets, local, inv_dt, check } = self;
+        let mut moved = false;
         let base = offsets[k0] as usize;
         let len = rows[0].len();
         for b0 in (0..len).step_by(GEAR_BLOCK) {
@@ -962,7 +1013,15 @@ impl Kernel for PredictRun<'_> {
                     *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
                 }
             }
+            if let Some((reference, limit)) = check {
+                let positions = &rows[0][b0..b1];
+                let reference = &reference[k0 + b0..k0 + b1];
+                for (q, r) in positions.iter().zip(reference) {
+                    moved |= broad_phase::moved_beyond(q, r, limit);
+                }
+            }
         }
+        moved
     }
 }
 
@@ -1212,6 +1271,31 @@ pub const ORDER: usize = GEAR_ORDER;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Polygons falling through a floor-less column: the list goes stale every few hundred
+    /// steps, and the predictor's check of the displacements (asserted in `step_stages`
+    /// against the list's own full pass, in test builds) decides every rebuild, on one thread
+    /// and on two.
+    #[test]
+    fn the_predictor_flags_exactly_the_steps_that_need_a_rebuild() {
+        for threads in [1, 2] {
+            let mut params = EngineParams::default();
+            params.integrator.dt = 1e-5;
+            let state = SimState { gravity: 9.81, gear_dt: 1e-5, ..Default::default() };
+            let mut sim = Simulation::new(state, params, threads);
+            let shape = crate::model::params::ShapeParams::default();
+            let mut rng = crate::model::rng::SimRng::from_seed_u64(5);
+            for k in 0..40 {
+                let poly = crate::geometry::random_polygon(&mut rng, &shape);
+                let (x, y) = ((k % 5) as f64 * 0.012, 0.5 + (k / 5) as f64 * 0.012);
+                sim.add_particle(&poly, vec2(x, y), 0.0, Vec2::zeros(), 0.0, false).unwrap();
+            }
+            for _ in 0..3000 {
+                sim.step().unwrap();
+            }
+            assert!(sim.neighbour_rebuilds() > 5, "{} rebuilds", sim.neighbour_rebuilds());
+        }
+    }
 
     #[test]
     fn gear_runs_cover_every_row_once() {
