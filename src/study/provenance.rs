@@ -10,9 +10,10 @@ use serde::{Deserialize, Serialize};
 pub struct CodeVersion {
     /// The crate version (`CARGO_PKG_VERSION`).
     pub version: String,
-    /// Git commit of the source tree (`-dirty` appended when it had uncommitted changes), if
-    /// known: `SANDPILE_GIT_COMMIT` at build time, else `git rev-parse HEAD` run at the first
-    /// use in the directory the crate was built from.
+    /// Git commit the binary was built from (`-dirty` appended when its sources had
+    /// uncommitted changes), if known: `SANDPILE_GIT_COMMIT` at build time, else what the
+    /// build script read from git (`build.rs`). Never read at run time: a binary copied away
+    /// or run from a checkout that has moved on would name the wrong commit.
     pub git_commit: Option<String>,
 }
 
@@ -23,8 +24,8 @@ impl CodeVersion {
         CURRENT.get_or_init(|| CodeVersion {
             version: env!("CARGO_PKG_VERSION").to_owned(),
             git_commit: option_env!("SANDPILE_GIT_COMMIT")
-                .map(str::to_owned)
-                .or_else(git_commit_of_source_tree),
+                .or(option_env!("SANDPILE_BUILD_COMMIT"))
+                .map(str::to_owned),
         })
     }
 
@@ -35,26 +36,6 @@ impl CodeVersion {
             None => format!("sandpile {}", self.version),
         }
     }
-}
-
-/// `git rev-parse HEAD` (+ `-dirty`) in the crate's source directory, if git knows it.
-fn git_commit_of_source_tree() -> Option<String> {
-    let dir = env!("CARGO_MANIFEST_DIR");
-    let git = |args: &[&str]| {
-        std::process::Command::new("git")
-            .arg("-C")
-            .arg(dir)
-            .args(args)
-            .stderr(std::process::Stdio::null())
-            .output()
-            .ok()
-            .filter(|out| out.status.success())
-            .map(|out| String::from_utf8_lossy(&out.stdout).trim().to_owned())
-    };
-    let commit = git(&["rev-parse", "HEAD"]).filter(|c| !c.is_empty())?;
-    let dirty =
-        git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
-    Some(if dirty { format!("{commit}-dirty") } else { commit })
 }
 
 /// Environment variable that replaces the system's host name in locks and records (tests that
@@ -127,5 +108,25 @@ mod tests {
         assert_eq!(at(1_709_210_096, 789), "2024-02-29T12:34:56.789Z");
         assert_eq!(at(4_102_444_799, 999), "2099-12-31T23:59:59.999Z");
         assert_eq!(rfc3339(UNIX_EPOCH - Duration::from_millis(1)), "1969-12-31T23:59:59.999Z");
+    }
+
+    /// Built from a git checkout, the binary names the commit it was built from (the build
+    /// script's reading, not the checkout's state when it runs). Outside a checkout (a source
+    /// archive) there is nothing to compare.
+    #[test]
+    fn the_commit_is_the_one_built_from() {
+        let head = std::process::Command::new("git")
+            .args(["-C", env!("CARGO_MANIFEST_DIR"), "rev-parse", "HEAD"])
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned());
+        let Some(head) = head else { return };
+        if option_env!("SANDPILE_GIT_COMMIT").is_some() {
+            return;
+        }
+        let commit = CodeVersion::current().git_commit.clone().expect("a commit");
+        assert!(commit == head || commit == format!("{head}-dirty"), "{commit} vs HEAD {head}");
+        assert!(CodeVersion::current().label().contains(&commit[..12]));
     }
 }
