@@ -12,7 +12,8 @@
 //! 4. **narrow phase + contact law** — overlap polygon and forces for every candidate pair, in
 //!    parallel, each pair writing only its own slots (history and result);
 //! 5. **correct** — per particle, forces and torques gathered from its pairs in pair order
-//!    (fixed order ⇒ the same bits for any thread count), plus gravity, then the Gear
+//!    (fixed order ⇒ the same bits for any thread count; on one thread the narrow phase has
+//!    already summed them per row, in that same order), plus gravity, then the Gear
 //!    corrector with those accelerations at the predicted state.
 //!
 //! Every per-particle and per-pair loop is cut into one run of rows (or pairs) per thread, each
@@ -38,7 +39,7 @@ pub use isa::Isa;
 use isa::Kernel;
 
 use crate::geometry::{self, Overlap, SupportHint};
-use crate::math::{vec2, Vec2};
+use crate::math::{perp, vec2, Vec2};
 use crate::model::params::{IntegratorParams, Material};
 use crate::model::particles::{pair_key, ContactMemory, Coords, Particles, GEAR_ORDER};
 use crate::model::snapshot::{ContactTable, ParticleTable, StateSnapshot};
@@ -170,8 +171,13 @@ struct Scratch {
     status: Vec<PairStatus>,
     /// How many of `status` are `Touching` (counted by the narrow phase as it goes).
     touching: usize,
-    /// Per-end loads of the last narrow phase (2 per pair, see [`EndLoad`]).
+    /// Per-end loads of the last narrow phase (2 per pair, see [`EndLoad`]), on two or more
+    /// threads; empty on one.
     end_load: Vec<EndLoad>,
+    /// On one thread: each row's force and torque of the last narrow phase, summed in pair
+    /// order as the pairs are evaluated (the order in which the corrector's gather over
+    /// `ends` sums them on more threads, so the same bits). Empty on more threads.
+    row_load: Vec<Coords>,
     record: Vec<PairRecord>,
     /// Pair ends per particle row (CSR, rebuilt with the list): row k's entries are
     /// `ends[ends_start[k]..ends_start[k + 1]]`, each `2·pair + side` (side 1: k is j), in
@@ -707,7 +713,9 @@ impl Simulation {
         s.touching = 0;
         s.status.resize(pairs.len(), PairStatus::default());
         s.end_load.clear();
-        s.end_load.resize(2 * pairs.len(), [0.0; 3]);
+        if self.pool.is_some() {
+            s.end_load.resize(2 * pairs.len(), [0.0; 3]);
+        }
         s.record.resize(pairs.len(), PairRecord::default());
         // Pair ends per row, by counting sort; filling in pair order keeps each row's ends in
         // increasing pair order.
@@ -738,8 +746,25 @@ impl Simulation {
     fn evaluate_pairs(&mut self) -> Option<usize> {
         let p = &self.state.particles;
         let s = &mut self.scratch;
-        let cuts = self.splits.narrow.cuts(s.list.pairs.len());
         let ctx = PairContext::new(p, &s.velocity, &s.world, &self.law, &self.params.material);
+        let isa = self.isa;
+        if self.pool.is_none() {
+            // One thread: the loads go straight into the rows' sums.
+            s.row_load.clear();
+            s.row_load.resize(p.len(), [0.0; 3]);
+            let run = PairRun {
+                ctx: &ctx,
+                pairs: &s.list.pairs,
+                memory: &mut s.memory,
+                status: &mut s.status,
+                loads: Loads::Rows(&mut s.row_load),
+                record: &mut s.record,
+            };
+            let (touching, contained) = isa.run(run);
+            s.touching = touching;
+            return contained;
+        }
+        let cuts = self.splits.narrow.cuts(s.list.pairs.len());
         let pieces: Vec<_> = cuts
             .windows(2)
             .map(|w| (w[0], &s.list.pairs[w[0]..w[1]]))
@@ -754,12 +779,12 @@ impl Simulation {
         // The minimum is the same whatever order the runs finish in.
         let first_contained = AtomicUsize::new(usize::MAX);
         let touching = AtomicUsize::new(0);
-        let isa = self.isa;
         let seconds = for_each_run(
             self.pool.as_deref(),
             pieces,
             |((((start, pairs), memory), status), (end_load, record))| {
-                let run = PairRun { ctx: &ctx, pairs, memory, status, end_load, record };
+                let loads = Loads::Ends(end_load);
+                let run = PairRun { ctx: &ctx, pairs, memory, status, loads, record };
                 let (run_touching, contained) = isa.run(run);
                 if let Some(k) = contained {
                     first_contained.fetch_min(start + k, Ordering::Relaxed);
@@ -802,6 +827,7 @@ impl Simulation {
         // A fixed particle gets zero acceleration: with its zero derivatives it keeps its bits.
         let isa = self.isa;
         let inputs = CorrectInputs {
+            row_load: self.pool.is_none().then_some(&s.row_load[..]),
             end_load,
             ends_start,
             ends,
@@ -892,7 +918,9 @@ impl Simulation {
         }
         for (id_i, id_j, pair) in touching {
             let o = &s.record[pair];
-            let on_j = s.end_load[2 * pair + 1];
+            // The law's force on j, fn_total·n + ft·t with t = ẑ × n, recomputed from the
+            // record by the same operations (the same bits as the law's).
+            let on_j = o.fn_total * o.normal + o.ft * perp(o.normal);
             let turn = if id_i < id_j { 1.0 } else { -1.0 };
             let on_j = [turn * on_j[0], turn * on_j[1]];
             contacts.i.push(id_i.min(id_j));
@@ -1027,6 +1055,8 @@ impl Kernel for PredictRun<'_> {
 
 /// What the corrector reads besides the Gear rows (shared by every run).
 struct CorrectInputs<'a> {
+    /// The rows' summed loads (one thread), else gathered from `end_load`.
+    row_load: Option<&'a [Coords]>,
     end_load: &'a [EndLoad],
     ends_start: &'a [u32],
     ends: &'a [u32],
@@ -1066,10 +1096,12 @@ impl Kernel for CorrectRun<'_> {
                     continue;
                 }
                 // Before the first rebuild there are no pairs (and no ends).
-                let force = if c.ends_start.len() > k + 1 {
-                    load_on(k, c.ends_start, c.ends, c.end_load)
-                } else {
-                    [0.0; 3]
+                let force = match c.row_load {
+                    Some(rows) => rows[k],
+                    None if c.ends_start.len() > k + 1 => {
+                        load_on(k, c.ends_start, c.ends, c.end_load)
+                    }
+                    None => [0.0; 3],
                 };
                 let v = c.velocity[k];
                 *a = [
@@ -1091,8 +1123,16 @@ struct PairRun<'a, 'c> {
     pairs: &'a [(u32, u32)],
     memory: &'a mut [PairMemory],
     status: &'a mut [PairStatus],
-    end_load: &'a mut [EndLoad],
+    loads: Loads<'a>,
     record: &'a mut [PairRecord],
+}
+
+/// Where a run of the narrow phase puts the loads on the pairs' ends.
+enum Loads<'a> {
+    /// Two slots per pair of the run (see [`EndLoad`]), gathered by the corrector.
+    Ends(&'a mut [EndLoad]),
+    /// Added to the rows' sums (all rows; one thread only).
+    Rows(&'a mut [Coords]),
 }
 
 impl Kernel for PairRun<'_, '_> {
@@ -1101,15 +1141,41 @@ impl Kernel for PairRun<'_, '_> {
 
     #[inline(always)]
     fn run(self) -> (usize, Option<usize>) {
-        let PairRun { ctx, pairs, memory, status, end_load, record } = self;
+        let PairRun { ctx, pairs, memory, status, loads, record } = self;
         let mut touching = 0;
         let mut contained = None;
-        for (k, &(i, j)) in pairs.iter().enumerate() {
-            let loads = &mut end_load[2 * k..2 * k + 2];
-            status[k] = ctx.evaluate(i as usize, j as usize, &mut memory[k], loads, &mut record[k]);
-            touching += usize::from(status[k] == PairStatus::Touching);
-            if status[k] == PairStatus::Contained && contained.is_none() {
+        let mut tally = |k: usize, s: PairStatus| {
+            touching += usize::from(s == PairStatus::Touching);
+            if s == PairStatus::Contained && contained.is_none() {
                 contained = Some(k);
+            }
+        };
+        match loads {
+            Loads::Ends(end_load) => {
+                for (k, &(i, j)) in pairs.iter().enumerate() {
+                    let loads = &mut end_load[2 * k..2 * k + 2];
+                    let (i, j) = (i as usize, j as usize);
+                    status[k] = ctx.evaluate(i, j, &mut memory[k], loads, &mut record[k]);
+                    tally(k, status[k]);
+                }
+            }
+            Loads::Rows(row_load) => {
+                for (k, &(i, j)) in pairs.iter().enumerate() {
+                    let mut loads = [[0.0; 3]; 2];
+                    let (i, j) = (i as usize, j as usize);
+                    status[k] = ctx.evaluate(i, j, &mut memory[k], &mut loads, &mut record[k]);
+                    tally(k, status[k]);
+                    // A pair that does not touch has zero loads; adding them would not change
+                    // a bit of a sum that starts at +0.0.
+                    if status[k] == PairStatus::Touching {
+                        for (row, l) in [(i, loads[0]), (j, loads[1])] {
+                            let sum = &mut row_load[row];
+                            sum[0] += l[0];
+                            sum[1] += l[1];
+                            sum[2] += l[2];
+                        }
+                    }
+                }
             }
         }
         (touching, contained)
