@@ -166,53 +166,54 @@ impl From<&StageTimes> for StageFractions {
 /// Runs the benchmark; `progress` receives human-readable lines.
 pub fn run(cfg: &BenchConfig, progress: &mut dyn FnMut(&str)) -> Result<BenchReport, BenchError> {
     let setup = Instant::now();
-    if let Some(dir) = &cfg.checkpoint {
-        let (state, params) = crate::protocol::checkpointed_state(dir)?;
-        progress(&format!(
-            "timing the checkpoint of {} ({} particles at t = {:.3} s)",
-            dir.display(),
-            state.particles.len(),
-            state.time
-        ));
-        let dt = params.integrator.dt;
-        let state = match cfg.shuffle {
-            Some(seed) => shuffled(state, seed),
-            None => state,
-        };
-        return time_state(cfg, state, params, dt, false, setup, progress);
-    }
-    let cache = cfg.cache_dir.as_ref().map(|d| {
-        d.join(format!("packing-v{PACKING_VERSION}-n{}-seed{}.bin", cfg.particles, cfg.seed))
-    });
-    let (state, cached) = match cache.as_deref().and_then(load_cached) {
-        Some(state) => (state, true),
-        None => {
+    let (state, params, cached) = match &cfg.checkpoint {
+        Some(dir) => {
+            let (state, params) = crate::protocol::checkpointed_state(dir)?;
             progress(&format!(
-                "building a settled heap of {} polygons (cached afterwards)",
-                cfg.particles
+                "timing the checkpoint of {} ({} particles at t = {:.3} s)",
+                dir.display(),
+                state.particles.len(),
+                state.time
             ));
-            let state = build_settled_heap(cfg.particles, cfg.seed, cfg.threads, progress)?;
-            if let Some(path) = &cache {
-                store_cached(path, &state)?;
-            }
-            (state, false)
+            (state, params, false)
+        }
+        None => {
+            let (state, cached) = settled_heap(cfg, progress)?;
+            (state, EngineParams::default(), cached)
         }
     };
     let state = match cfg.shuffle {
         Some(seed) => shuffled(state, seed),
         None => state,
     };
-    let params = EngineParams::default();
-    let dt = params.integrator.dt;
-    time_state(cfg, state, params, dt, cached, setup, progress)
+    time_state(cfg, state, params, cached, setup, progress)
 }
 
-/// Times `cfg.steps` steps of `state` at time step `dt` (s) after one untimed step.
+/// The bench heap of `cfg`: from the packing cache if there, else built (and cached); true
+/// when it came from the cache.
+fn settled_heap(
+    cfg: &BenchConfig,
+    progress: &mut dyn FnMut(&str),
+) -> Result<(SimState, bool), BenchError> {
+    let cache = cfg.cache_dir.as_ref().map(|d| {
+        d.join(format!("packing-v{PACKING_VERSION}-n{}-seed{}.bin", cfg.particles, cfg.seed))
+    });
+    if let Some(state) = cache.as_deref().and_then(load_cached) {
+        return Ok((state, true));
+    }
+    progress(&format!("building a settled heap of {} polygons (cached afterwards)", cfg.particles));
+    let state = build_settled_heap(cfg.particles, cfg.seed, cfg.threads, progress)?;
+    if let Some(path) = &cache {
+        store_cached(path, &state)?;
+    }
+    Ok((state, false))
+}
+
+/// Times `cfg.steps` steps of `state` at the time step of `params` after one untimed step.
 fn time_state(
     cfg: &BenchConfig,
     mut state: SimState,
     params: EngineParams,
-    dt: f64,
     cached: bool,
     setup: Instant,
     progress: &mut dyn FnMut(&str),
@@ -220,6 +221,7 @@ fn time_state(
     let setup_seconds = setup.elapsed().as_secs_f64();
     // The first sort falls on the untimed first step.
     state.steps = 0;
+    let dt = params.integrator.dt;
     let mut sim = Simulation::new(state, params, cfg.threads);
     sim.set_dt(dt);
     sim.set_row_sort(cfg.sort_every);

@@ -179,9 +179,9 @@ struct Scratch {
     /// `ends` sums them on more threads, so the same bits). Empty on more threads.
     row_load: Vec<Coords>,
     record: Vec<PairRecord>,
-    /// Pair ends per particle row (CSR, rebuilt with the list): row k's entries are
-    /// `ends[ends_start[k]..ends_start[k + 1]]`, each `2·pair + side` (side 1: k is j), in
-    /// increasing pair order.
+    /// Pair ends per particle row (CSR, rebuilt with the list; two or more threads, empty on
+    /// one): row k's entries are `ends[ends_start[k]..ends_start[k + 1]]`, each
+    /// `2·pair + side` (side 1: k is j), in increasing pair order.
     ends_start: Vec<u32>,
     ends: Vec<u32>,
     /// World-frame vertices, same offsets as the body-frame ones.
@@ -268,6 +268,30 @@ fn flat_rows<'a>(
         r4[b0..b1].as_flattened_mut(),
         r5[b0..b1].as_flattened_mut(),
     ]
+}
+
+/// Pair ends per row of `rows` rows, by counting sort (see `Scratch::ends`): filling in pair
+/// order keeps each row's ends in increasing pair order.
+fn build_ends(pairs: &[(u32, u32)], rows: usize, ends_start: &mut Vec<u32>, ends: &mut Vec<u32>) {
+    ends_start.clear();
+    ends_start.resize(rows + 1, 0);
+    for &(i, j) in pairs {
+        ends_start[i as usize + 1] += 1;
+        ends_start[j as usize + 1] += 1;
+    }
+    for k in 0..rows {
+        ends_start[k + 1] += ends_start[k];
+    }
+    ends.clear();
+    ends.resize(2 * pairs.len(), 0);
+    let mut next: Vec<u32> = ends_start[..rows].to_vec();
+    for (pair, &(i, j)) in pairs.iter().enumerate() {
+        for (row, side) in [(i, 0), (j, 1)] {
+            let slot = &mut next[row as usize];
+            ends[*slot as usize] = 2 * pair as u32 + side;
+            *slot += 1;
+        }
+    }
 }
 
 /// Force and torque on row `k` (N/m, N·m/m): its touching pairs summed in pair order, the
@@ -712,35 +736,16 @@ impl Simulation {
         s.status.clear();
         s.touching = 0;
         s.status.resize(pairs.len(), PairStatus::default());
+        s.record.resize(pairs.len(), PairRecord::default());
         s.end_load.clear();
+        s.ends_start.clear();
+        s.ends.clear();
         if self.pool.is_some() {
             s.end_load.resize(2 * pairs.len(), [0.0; 3]);
-        }
-        s.record.resize(pairs.len(), PairRecord::default());
-        // Pair ends per row, by counting sort; filling in pair order keeps each row's ends in
-        // increasing pair order.
-        s.ends_start.clear();
-        s.ends_start.resize(p.len() + 1, 0);
-        for &(i, j) in pairs {
-            s.ends_start[i as usize + 1] += 1;
-            s.ends_start[j as usize + 1] += 1;
-        }
-        for k in 0..p.len() {
-            s.ends_start[k + 1] += s.ends_start[k];
-        }
-        s.ends.clear();
-        s.ends.resize(2 * pairs.len(), 0);
-        let mut next: Vec<u32> = s.ends_start[..p.len()].to_vec();
-        for (pair, &(i, j)) in pairs.iter().enumerate() {
-            for (row, side) in [(i, 0), (j, 1)] {
-                let slot = &mut next[row as usize];
-                s.ends[*slot as usize] = 2 * pair as u32 + side;
-                *slot += 1;
-            }
+            build_ends(pairs, p.len(), &mut s.ends_start, &mut s.ends);
         }
         self.memory_live = true;
     }
-
     /// Narrow phase and contact law for every candidate pair; returns the index of the first
     /// pair where one polygon contains the other, if any.
     fn evaluate_pairs(&mut self) -> Option<usize> {
