@@ -38,7 +38,77 @@ pub fn rotate(v: Vec2, cos: f64, sin: f64) -> Vec2 {
 // platform's versions outside report and test code. `sqrt` is exact in IEEE 754 and needs no
 // wrapper.
 
-/// (sin x, cos x), x in rad.
+/// (sin x, cos x), x in rad, within an ulp or two of the correctly rounded values for
+/// |x| < 10⁶ (every particle's angle), deterministic beyond: how the engine turns bodies
+/// (predictor, snapshots, history frames). Written here rather than wrapped from `libm`
+/// because the predictor takes one per particle and step: it has no branches, so that a loop
+/// over many angles vectorises ([`sin_cos_fast_many`]; 7 ns against libm's 7–20 ns, growing
+/// with |x|, in the baseline build), and it is made of IEEE additions and multiplications
+/// only, so the same bits everywhere and in every lane.
+///
+/// x = k·π/2 + r with k the nearest integer to x·2/π and r from a three-part π/2 (Cody–Waite:
+/// the first two parts have 33 significant bits, so k·part is exact for |k| < 2²⁰); then the
+/// Taylor series of sin and cos on |r| ≤ π/4 to the terms r¹⁵ and r¹⁶ (the next terms are
+/// below 10⁻¹⁶·|result|), and the quadrant k mod 4 picks and signs them.
+#[inline(always)]
+pub fn sin_cos_fast(x: f64) -> (f64, f64) {
+    // π/2 = P1 + P2 + P3 to about 10⁻³⁷.
+    const P1: f64 = f64::from_bits(0x3FF9_21FB_5440_0000);
+    const P2: f64 = f64::from_bits(0x3DD0_B461_1A60_0000);
+    const P3: f64 = f64::from_bits(0x3BA3_198A_2E03_7073);
+    // Adding 1.5·2⁵² rounds to an integer (ties to even), whose low bits are then those of
+    // the sum's significand.
+    const SHIFTER: f64 = 6_755_399_441_055_744.0;
+    const S: [f64; 7] = [
+        -1.0 / 6.0,
+        1.0 / 120.0,
+        -1.0 / 5_040.0,
+        1.0 / 362_880.0,
+        -1.0 / 39_916_800.0,
+        1.0 / 6_227_020_800.0,
+        -1.0 / 1_307_674_368_000.0,
+    ];
+    const C: [f64; 8] = [
+        -0.5,
+        1.0 / 24.0,
+        -1.0 / 720.0,
+        1.0 / 40_320.0,
+        -1.0 / 3_628_800.0,
+        1.0 / 479_001_600.0,
+        -1.0 / 87_178_291_200.0,
+        1.0 / 20_922_789_888_000.0,
+    ];
+    let shifted = x * std::f64::consts::FRAC_2_PI + SHIFTER;
+    let quadrant = shifted.to_bits();
+    let k = shifted - SHIFTER;
+    let r = ((x - k * P1) - k * P2) - k * P3;
+    let z = r * r;
+    let sin_tail = S[0] + z * (S[1] + z * (S[2] + z * (S[3] + z * (S[4] + z * (S[5] + z * S[6])))));
+    let sin_r = r + r * z * sin_tail;
+    let cos_tail = C[1] + z * (C[2] + z * (C[3] + z * (C[4] + z * (C[5] + z * (C[6] + z * C[7])))));
+    let cos_r = 1.0 + z * (C[0] + z * cos_tail);
+    // Quadrant k mod 4 = 0: (sin r, cos r); 1: (cos r, −sin r); 2: (−sin r, −cos r);
+    // 3: (−cos r, sin r).
+    let swap = quadrant & 1 != 0;
+    let (s, c) = if swap { (cos_r, sin_r) } else { (sin_r, cos_r) };
+    let sin_sign = (quadrant & 2) << 62;
+    let cos_sign = (quadrant.wrapping_add(1) & 2) << 62;
+    (f64::from_bits(s.to_bits() ^ sin_sign), f64::from_bits(c.to_bits() ^ cos_sign))
+}
+
+/// [`sin_cos_fast`] of every angle of `x` into `sin` and `cos` (the same bits, one loop
+/// that the compiler can vectorise).
+#[inline(always)]
+pub fn sin_cos_fast_many(x: &[f64], sin: &mut [f64], cos: &mut [f64]) {
+    let n = x.len();
+    let (sin, cos) = (&mut sin[..n], &mut cos[..n]);
+    for k in 0..n {
+        (sin[k], cos[k]) = sin_cos_fast(x[k]);
+    }
+}
+
+/// (sin x, cos x), x in rad (`libm`; for shapes and insertion, whose bits pin every pile
+/// built from a seed; the engine turns bodies with [`sin_cos_fast`]).
 #[inline]
 pub fn sin_cos(x: f64) -> (f64, f64) {
     libm::sincos(x)
@@ -170,6 +240,40 @@ mod tests {
             }
         }
         assert!(worst.iter().all(|&w| w <= 1), "worst deviations in ulp {worst:?}");
+    }
+
+    #[test]
+    fn sin_cos_fast_is_within_an_ulp_or_two_for_every_angle_a_particle_reaches() {
+        // Up to 10⁶ rad (160 000 turns), near multiples of π/2 (where the reduction cancels),
+        // tiny and negative angles; and the many-angle loop gives the same bits.
+        let mut xs: Vec<f64> = (0..200_000).map(|k| -1e6 + 1e6 * (k as f64 / 100_000.0)).collect();
+        for k in -4000i64..4000 {
+            let near = k as f64 * std::f64::consts::FRAC_PI_2;
+            xs.extend([near, near + 1e-9, near - 1e-12, f64::from_bits(near.to_bits() + 1)]);
+        }
+        xs.extend([1e-300, -1e-300, 1e-8, 0.5, 0.785, 0.786, -0.0, 3.0, 1e5 + 0.25]);
+        let (mut s, mut c) = (vec![0.0; xs.len()], vec![0.0; xs.len()]);
+        sin_cos_fast_many(&xs, &mut s, &mut c);
+        let mut worst = (0u64, 0.0f64);
+        for (k, &x) in xs.iter().enumerate() {
+            assert_eq!((s[k].to_bits(), c[k].to_bits()), {
+                let (a, b) = sin_cos_fast(x);
+                (a.to_bits(), b.to_bits())
+            });
+            // Absolute error against the platform, in ulps of 1 (a vertex offset turned by
+            // the angle cares about the absolute error), and relative ulps away from zeros.
+            for (got, want) in [(s[k], x.sin()), (c[k], x.cos())] {
+                let abs = (got - want).abs() / f64::EPSILON;
+                worst.1 = worst.1.max(abs);
+                if want.abs() > 1e-3 && x.abs() < 1e5 {
+                    worst.0 = worst.0.max(ulps(got, want));
+                }
+            }
+        }
+        eprintln!("sin_cos_fast: worst {} ulp, {} ulp of 1", worst.0, worst.1);
+        assert!(worst.0 <= 2 && worst.1 <= 2.0, "worst: {} ulp, {} ulp of 1", worst.0, worst.1);
+        assert!(sin_cos_fast(std::f64::consts::FRAC_PI_2).1.abs() < 1e-16);
+        assert_eq!(sin_cos_fast(-0.0), (0.0, 1.0));
     }
 
     #[test]

@@ -884,7 +884,7 @@ impl Simulation {
             let q = p.gear[0][k];
             let v = p.gear[1][k];
             velocity.push([v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt]);
-            let (sin, cos) = crate::math::sin_cos(q[2]);
+            let (sin, cos) = crate::math::sin_cos_fast(q[2]);
             for l in p.local_vertices_of(k) {
                 let w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
                 world.push(w);
@@ -1036,11 +1036,19 @@ impl Kernel for PredictRun<'_> {
         for b0 in (0..len).step_by(GEAR_BLOCK) {
             let b1 = (b0 + GEAR_BLOCK).min(len);
             gear::predict_flat(flat_rows(&mut rows, b0, b1));
+            // The block's angles turned into sines and cosines in one loop (it vectorises).
+            let (mut angle, mut sines, mut cosines) =
+                ([0.0; GEAR_BLOCK], [0.0; GEAR_BLOCK], [0.0; GEAR_BLOCK]);
+            for (a, q) in angle.iter_mut().zip(&rows[0][b0..b1]) {
+                *a = q[2];
+            }
+            let m = b1 - b0;
+            crate::math::sin_cos_fast_many(&angle[..m], &mut sines[..m], &mut cosines[..m]);
             for dk in b0..b1 {
                 let k = k0 + dk;
                 let (q, v) = (rows[0][dk], rows[1][dk]);
                 velocity[dk] = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
-                let (sin, cos) = crate::math::sin_cos(q[2]);
+                let (sin, cos) = (sines[dk - b0], cosines[dk - b0]);
                 let (a, b) = (offsets[k] as usize, offsets[k + 1] as usize);
                 for (w, l) in world[a - base..b - base].iter_mut().zip(&local[a..b]) {
                     *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);

@@ -17,7 +17,7 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use super::pvd::{write_collection, PvdEntry};
 use super::vtk::{CellKind, PolyData};
 use super::ExportError;
-use crate::math::{hypot, sin_cos};
+use crate::math::{hypot, sin_cos_fast};
 use crate::store::frames::frames_schema;
 use crate::store::table::validate_schema;
 use crate::store::{StoreError, FRAMES_FILE};
@@ -158,7 +158,7 @@ fn write_frame(
             path: path.clone(),
             problem: format!("particle {} has no corners in the history", rows.id[k]),
         })?;
-        let (sin, cos) = sin_cos(rows.theta[k]);
+        let (sin, cos) = sin_cos_fast(rows.theta[k]);
         let cell: Vec<u64> = shape
             .iter()
             .map(|c| {
