@@ -184,8 +184,19 @@ struct Scratch {
     /// `2·pair + side` (side 1: k is j), in increasing pair order.
     ends_start: Vec<u32>,
     ends: Vec<u32>,
-    /// World-frame vertices, same offsets as the body-frame ones.
+    /// World-frame vertices, `world_stride` slots per row (row k's corners first, from
+    /// `world[k·stride]`; the slots past them are filled but never read): one loop of fixed
+    /// length per row places them, with no branch on the corner count.
     world: Vec<Vec2>,
+    /// Slots per row of `world` and `padded_local`: the most corners of any polygon.
+    world_stride: usize,
+    /// The body-frame vertices laid out as `world` (zeros past each row's corners), from
+    /// `padded_local[padded_shift]` on; valid while `padded_valid` (rows unchanged since it
+    /// was built) and `world` has not moved since (`padded_for`, its address then).
+    padded_local: Vec<[f64; 2]>,
+    padded_shift: usize,
+    padded_for: usize,
+    padded_valid: bool,
     /// Velocities (vx, vy, ω) at the predicted state.
     velocity: Vec<Coords>,
     /// The old list's pairs and narrow-phase hints during a rebuild.
@@ -268,6 +279,50 @@ fn flat_rows<'a>(
         r4[b0..b1].as_flattened_mut(),
         r5[b0..b1].as_flattened_mut(),
     ]
+}
+
+/// Body-frame `corners` turned by the angle with `sin` and `cos` and moved to the centre
+/// (q[0], q[1]), into `world`.
+#[inline(always)]
+fn place_corners(world: &mut [Vec2], corners: &[[f64; 2]], q: Coords, sin: f64, cos: f64) {
+    for (w, l) in world.iter_mut().zip(corners) {
+        *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
+    }
+}
+
+/// The most corners of any row (rows' vertices at `offsets`).
+fn most_corners(offsets: &[u32]) -> usize {
+    offsets.windows(2).map(|w| (w[1] - w[0]) as usize).max().unwrap_or(0)
+}
+
+/// Bytes in a page as the processor's load–store disambiguation sees it.
+const PAGE: usize = 4096;
+
+/// Lays the body-frame vertices (rows at `offsets`) out `stride` slots per row, zeros past
+/// each row's corners, into `padded` from the returned slot on. That first slot lies half a
+/// page (modulo 4 KiB) away from `world_at`, where the world vertices start: the predictor
+/// reads one array and writes the other at the same offsets, and with the two at the same
+/// address modulo 4 KiB the processor takes the loads for dependent on the stores before them
+/// (4K aliasing). That happened with the two large arrays at page offsets alike, and cost 4 %
+/// of a step on two threads at N = 6500 (and 3.5 % at 1000) on 2026-12-18.
+fn pad_vertices(
+    offsets: &[u32],
+    local: &[[f64; 2]],
+    stride: usize,
+    world_at: usize,
+    padded: &mut Vec<[f64; 2]>,
+) -> usize {
+    let slot = std::mem::size_of::<[f64; 2]>();
+    padded.clear();
+    padded.resize(stride * offsets.len().saturating_sub(1) + PAGE / slot, [0.0; 2]);
+    let base = padded.as_ptr() as usize;
+    let shift = (world_at + PAGE / 2).wrapping_sub(base) % PAGE / slot;
+    for (k, w) in offsets.windows(2).enumerate() {
+        let corners = &local[w[0] as usize..w[1] as usize];
+        let at = shift + k * stride;
+        padded[at..at + corners.len()].copy_from_slice(corners);
+    }
+    shift
 }
 
 /// Pair ends per row of `rows` rows, by counting sort (see `Scratch::ends`): filling in pair
@@ -600,16 +655,25 @@ impl Simulation {
         let cuts = self.splits.predict.cuts(n);
         let inv_dt = 1.0 / self.state.gear_dt;
         let p = &mut self.state.particles;
-        let (offsets, local) = (&p.vertex_offsets, &p.local_vertices);
         let s = &mut self.scratch;
-        s.world.resize(local.len(), Vec2::zeros());
+        if !s.padded_valid {
+            s.world_stride = most_corners(&p.vertex_offsets);
+        }
+        let stride = s.world_stride;
+        s.world.resize(stride * n, Vec2::zeros());
+        let world_at = s.world.as_ptr() as usize;
+        if !s.padded_valid || s.padded_for != world_at {
+            let (offsets, local) = (&p.vertex_offsets[..], &p.local_vertices[..]);
+            s.padded_shift = pad_vertices(offsets, local, stride, world_at, &mut s.padded_local);
+            (s.padded_for, s.padded_valid) = (world_at, true);
+        }
+        let padded = &s.padded_local[s.padded_shift..];
         s.velocity.resize(n, [0.0; 3]);
         // Cut the vertex and velocity arrays where the Gear runs start; each particle writes
         // only its own rows, so any split gives the same bits.
-        let vertex_cuts: Vec<usize> = cuts.iter().map(|&k| offsets[k] as usize).collect();
         let pieces: Vec<_> = gear_runs(&mut p.gear, &cuts)
             .into_iter()
-            .zip(split_at_cuts(&mut s.world, &vertex_cuts, 1))
+            .zip(split_at_cuts(&mut s.world, &cuts, stride))
             .zip(split_at_cuts(&mut s.velocity, &cuts, 1))
             .map(|(((k0, rows), w), v)| (k0, rows, w, v))
             .collect();
@@ -621,7 +685,7 @@ impl Simulation {
         let moved = AtomicBool::new(check.is_none());
         let isa = self.isa;
         let seconds = for_each_run(self.pool.as_deref(), pieces, |(k0, rows, world, velocity)| {
-            let run = PredictRun { k0, rows, world, velocity, offsets, local, inv_dt, check };
+            let run = PredictRun { k0, rows, world, velocity, padded, stride, inv_dt, check };
             if isa.run(run) {
                 moved.store(true, Ordering::Relaxed);
             }
@@ -680,6 +744,7 @@ impl Simulation {
     /// Writes the history into the state and detaches it from the neighbour list, before
     /// particles are added or removed (row indices change).
     fn detach_memory(&mut self) {
+        self.scratch.padded_valid = false;
         self.sync_memory();
         self.memory_live = false;
         self.scratch.list.invalidate();
@@ -751,7 +816,14 @@ impl Simulation {
     fn evaluate_pairs(&mut self) -> Option<usize> {
         let p = &self.state.particles;
         let s = &mut self.scratch;
-        let ctx = PairContext::new(p, &s.velocity, &s.world, &self.law, &self.params.material);
+        let ctx = PairContext::new(
+            p,
+            &s.velocity,
+            &s.world,
+            s.world_stride,
+            &self.law,
+            &self.params.material,
+        );
         let isa = self.isa;
         if self.pool.is_none() {
             // One thread: the loads go straight into the rows' sums.
@@ -969,7 +1041,14 @@ impl Simulation {
     pub fn narrow_phase_census(&self, repeats: usize) -> NarrowPhaseCensus {
         let p = &self.state.particles;
         let s = &self.scratch;
-        let ctx = PairContext::new(p, &s.velocity, &s.world, &self.law, &self.params.material);
+        let ctx = PairContext::new(
+            p,
+            &s.velocity,
+            &s.world,
+            s.world_stride,
+            &self.law,
+            &self.params.material,
+        );
         let mut classes: [Vec<(usize, usize, PairMemory)>; 3] = Default::default();
         for (&(i, j), m) in s.list.pairs.iter().zip(&s.memory) {
             let (i, j) = (i as usize, j as usize);
@@ -1014,8 +1093,9 @@ struct PredictRun<'a> {
     rows: [&'a mut [Coords]; GEAR_ORDER],
     world: &'a mut [Vec2],
     velocity: &'a mut [Coords],
-    offsets: &'a [u32],
-    local: &'a [[f64; 2]],
+    /// Body-frame vertices of all rows, `stride` slots per row (see `Scratch::world`).
+    padded: &'a [[f64; 2]],
+    stride: usize,
     /// 1/Δt of the Gear derivatives, 1/s.
     inv_dt: f64,
     /// Positions at the last neighbour-list rebuild (all rows) and the squared displacement
@@ -1029,9 +1109,8 @@ impl Kernel for PredictRun<'_> {
 
     #[inline(always)]
     fn run(self) -> bool {
-        let PredictRun { k0, mut rows, world, velocity, offsets, local, inv_dt, check } = self;
+        let PredictRun { k0, mut rows, world, velocity, padded, stride, inv_dt, check } = self;
         let mut moved = false;
-        let base = offsets[k0] as usize;
         let len = rows[0].len();
         for b0 in (0..len).step_by(GEAR_BLOCK) {
             let b1 = (b0 + GEAR_BLOCK).min(len);
@@ -1049,9 +1128,14 @@ impl Kernel for PredictRun<'_> {
                 let (q, v) = (rows[0][dk], rows[1][dk]);
                 velocity[dk] = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
                 let (sin, cos) = (sines[dk - b0], cosines[dk - b0]);
-                let (a, b) = (offsets[k] as usize, offsets[k + 1] as usize);
-                for (w, l) in world[a - base..b - base].iter_mut().zip(&local[a..b]) {
-                    *w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
+                // The paper's polygons have up to eight corners: a loop of known length then.
+                if stride == 8 {
+                    let corners = &padded[k * 8..k * 8 + 8];
+                    place_corners(&mut world[dk * 8..dk * 8 + 8], corners, q, sin, cos);
+                } else {
+                    let corners = &padded[k * stride..(k + 1) * stride];
+                    let slots = &mut world[dk * stride..(dk + 1) * stride];
+                    place_corners(slots, corners, q, sin, cos);
                 }
             }
             if let Some((reference, limit)) = check {
@@ -1223,7 +1307,9 @@ struct PairContext<'a> {
     velocity: &'a [Coords],
     radius: &'a [f64],
     offsets: &'a [u32],
+    /// World vertices, `stride` slots per row (see `Scratch::world`).
     world: &'a [Vec2],
+    stride: usize,
     inv_mass: &'a [f64],
     inv_inertia: &'a [f64],
     law: &'a ContactLaw,
@@ -1237,6 +1323,7 @@ impl<'a> PairContext<'a> {
         particles: &'a Particles,
         velocity: &'a [Coords],
         world: &'a [Vec2],
+        stride: usize,
         law: &'a ContactLaw,
         material: &Material,
     ) -> Self {
@@ -1246,11 +1333,19 @@ impl<'a> PairContext<'a> {
             radius: &particles.radius,
             offsets: &particles.vertex_offsets,
             world,
+            stride,
             inv_mass: &particles.inv_mass,
             inv_inertia: &particles.inv_inertia,
             law,
             rule: material.contact_point,
         }
+    }
+
+    /// Row k's world vertices.
+    #[inline(always)]
+    fn corners(&self, k: usize) -> &'a [Vec2] {
+        let count = (self.offsets[k + 1] - self.offsets[k]) as usize;
+        &self.world[k * self.stride..k * self.stride + count]
     }
 
     /// Narrow phase and contact law of pair (i, j): reads the pair's history in `mem` and
@@ -1271,8 +1366,7 @@ impl<'a> PairContext<'a> {
         let overlap = if dx * dx + dy * dy >= reach * reach {
             Overlap::Separate
         } else {
-            let wi = &self.world[self.offsets[i] as usize..self.offsets[i + 1] as usize];
-            let wj = &self.world[self.offsets[j] as usize..self.offsets[j + 1] as usize];
+            let (wi, wj) = (self.corners(i), self.corners(j));
             let (xi, xj) = (vec2(qi[0], qi[1]), vec2(qj[0], qj[1]));
             geometry::overlap_with_hint(wi, wj, xi, xj, &mut mem.hint)
         };
@@ -1350,6 +1444,25 @@ pub const ORDER: usize = GEAR_ORDER;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn padded_vertices_keep_each_rows_corners_half_a_page_from_the_world_array() {
+        // Rows of 3, 1 and 2 corners: stride 3, zeros after each row's corners.
+        let offsets = [0u32, 3, 4, 6];
+        let local: Vec<[f64; 2]> = (0..6).map(|k| [k as f64, -(k as f64)]).collect();
+        for world_at in [0usize, 16, 4096 * 7 + 48, 123_456] {
+            let mut padded = Vec::new();
+            let stride = most_corners(&offsets);
+            let shift = pad_vertices(&offsets, &local, stride, world_at, &mut padded);
+            assert_eq!(stride, 3);
+            let rows = &padded[shift..];
+            assert_eq!(&rows[0..3], &local[0..3]);
+            assert_eq!(&rows[3..6], &[local[3], [0.0; 2], [0.0; 2]]);
+            assert_eq!(&rows[6..9], &[local[4], local[5], [0.0; 2]]);
+            let gap = (rows.as_ptr() as usize).wrapping_sub(world_at) % PAGE;
+            assert!(gap.abs_diff(PAGE / 2) < 16, "row 0 is {gap} B past the world modulo a page");
+        }
+    }
 
     /// Polygons falling through a floor-less column: the list goes stale every few hundred
     /// steps, and the predictor's check of the displacements (asserted in `step_stages`
