@@ -325,8 +325,10 @@ fn a_settled_column_rests_and_the_floor_carries_its_weight() {
     // The two that moved most are left out, as SPEC's rest criterion leaves out the most
     // energetic (`ignore_most_energetic`): the column spreads into a low heap 0.2 m wide, and a
     // polygon that rolled off it may still be tipping slowly over a corner of the rough floor
-    // (seeds 2024–2029 at 1.5 s: one or two such strays at 1e-5–8e-4 m per 0.1 s in five of
-    // six, on the old sines as on the new; the heap itself at rest but in one).
+    // (seeds 2024–2029 at 1.5 s, with the engine's sines of 751be2b: at most two particles
+    // moved by more than 1e-5 m per 0.1 s in five of six, strays far out on the floor at
+    // 1e-5–8e-4 m; in the sixth, 2027, the heap itself was still settling. With the sines
+    // before, the largest displacement exceeded 1e-5 m for four of the six seeds too.)
     let mut moved: Vec<f64> =
         (0..q.len()).map(|k| (q.x[k] - p.x[k]).hypot(q.y[k] - p.y[k])).collect();
     moved.sort_by(f64::total_cmp);
