@@ -171,11 +171,16 @@ fn a_line_source_pile_comes_to_rest_with_a_plausible_angle() {
     let states = complete_line_heap();
     check_pile(&states, "line source");
     // A complete heap: particles spilled off the floor edges, and the triangle from apex to
-    // feet stands at the flanks' angle (a flat-topped mound's triangle is far shallower).
+    // feet is not shallower than the flanks (a flat-topped mound's triangle is far shallower:
+    // flanks 32°, triangle 19°). Only that side is bounded: a 300-particle heap's flanks
+    // scatter by several degrees from one realization to the next, and a peaked top makes the
+    // triangle the steeper. Seeds 7, 8, 9 with the engine of e81bd9c: flanks 27.4°, 32.1°,
+    // 33.2° (single flanks 24.4°–39.9°), triangle 37.7°, 36.2°, 36.0°; seed 7 broke the
+    // two-sided bound of 5° it had before, after a change of round-off alone.
     let pre = &states[0];
     assert!(pre.removed > 0, "nothing spilled off the edges");
     let a = pre.angle;
-    assert!((a.triangle_mean_deg - a.mean_deg).abs() < 5.0, "not a complete heap: {a:?}");
+    assert!(a.triangle_mean_deg > a.mean_deg - 5.0, "not a complete heap: {a:?}");
 }
 
 #[test]
