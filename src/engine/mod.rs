@@ -956,10 +956,12 @@ impl Simulation {
             let q = p.gear[0][k];
             let v = p.gear[1][k];
             velocity.push([v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt]);
+            // Placed as the predictor places them.
             let (sin, cos) = crate::math::sin_cos_fast(q[2]);
-            for l in p.local_vertices_of(k) {
-                let w = vec2(q[0] + cos * l[0] - sin * l[1], q[1] + sin * l[0] + cos * l[1]);
-                world.push(w);
+            let (corners, start) = (p.local_vertices_of(k), world.len());
+            world.resize(start + corners.len(), Vec2::zeros());
+            place_corners(&mut world[start..], corners, q, sin, cos);
+            for w in &world[start..] {
                 table.vertices_x.push(w.x);
                 table.vertices_y.push(w.y);
             }
