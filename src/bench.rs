@@ -235,11 +235,14 @@ fn time_state(
     sim.parallel = Default::default();
     progress(&format!("timing {} steps at dt = {dt:e} s on {} thread(s)", cfg.steps, cfg.threads));
     let start = Instant::now();
-    let mut contacts_seen = 0u64;
-    for _ in 0..cfg.steps {
-        sim.step()?;
-        contacts_seen += sim.touching_pairs() as u64;
-    }
+    let contacts_seen = sim.with_pool(|sim| {
+        let mut seen = 0u64;
+        for _ in 0..cfg.steps {
+            sim.step()?;
+            seen += sim.touching_pairs() as u64;
+        }
+        Ok::<_, EngineError>(seen)
+    })?;
     let seconds = start.elapsed().as_secs_f64();
     let movable = sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
     let contacts = contacts_seen as f64 / cfg.steps.max(1) as f64;

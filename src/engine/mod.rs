@@ -29,6 +29,7 @@ pub mod floor;
 pub mod gear;
 pub mod isa;
 pub mod runs;
+pub mod team;
 
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -48,6 +49,7 @@ use crate::model::state::SimState;
 use broad_phase::NeighbourList;
 use contact_law::{ContactBodies, ContactForce, ContactLaw};
 use runs::{for_each_run, split_at_cuts, RunSplit};
+use team::Team;
 
 /// Everything the engine needs besides the state.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -222,7 +224,7 @@ pub struct Simulation {
     law: ContactLaw,
     scratch: Scratch,
     /// Worker threads of the force loop; `None` runs everything on the calling thread.
-    pool: Option<std::sync::Arc<rayon::ThreadPool>>,
+    pool: Option<std::sync::Arc<Team>>,
     /// Where the narrow phase's runs of pairs are cut, moved after every step towards equal
     /// time per thread (speed only, see [`runs`]); the predictor and the corrector follow it
     /// (`Scratch::row_cuts`).
@@ -536,10 +538,7 @@ impl Simulation {
         if state.gear_dt == 0.0 {
             state.gear_dt = dt;
         }
-        let pool = (threads > 1).then(|| {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build();
-            std::sync::Arc::new(pool.expect("thread pool"))
-        });
+        let pool = (threads > 1).then(|| std::sync::Arc::new(Team::new(threads)));
         Self {
             law: ContactLaw::new(&params.material, dt),
             state,
@@ -769,14 +768,20 @@ impl Simulation {
         count
     }
 
+    /// Runs `f` with this simulation's threads held awake (a [`Team`] session), so that the
+    /// steps inside hand their stages out without waking a sleeping thread or going through
+    /// the calling thread: a loop of many steps pays one hand-over to the pool and back
+    /// instead of one per step. Without a pool (one thread), `f` runs here.
+    pub fn with_pool<R: Send>(&mut self, f: impl FnOnce(&mut Self) -> R + Send) -> R {
+        match self.pool.clone() {
+            Some(team) => team.session(|| f(self)),
+            None => f(self),
+        }
+    }
+
     /// Advances the simulation by one time step.
     pub fn step(&mut self) -> Result<(), EngineError> {
-        // The whole step runs on a worker, so each stage's pieces are handed out without a
-        // round trip through the calling thread (nested `install`s run in place).
-        match self.pool.clone() {
-            Some(pool) => pool.install(|| self.step_stages()),
-            None => self.step_stages(),
-        }
+        self.with_pool(Self::step_stages)
     }
 
     fn step_stages(&mut self) -> Result<(), EngineError> {

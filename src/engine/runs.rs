@@ -12,6 +12,8 @@
 use std::sync::Mutex;
 use std::time::Instant;
 
+use super::team::Team;
+
 /// Fraction of the distance to the equal-time boundaries covered per update: damps the jitter
 /// of single measurements (an interrupt on one thread) while following a drift within a few
 /// steps.
@@ -138,28 +140,30 @@ impl RunSplit {
     }
 }
 
-/// Runs `body` on every run: run t on thread t of `pool`, or the single run on this thread
+/// Runs `body` on every run: run t on thread t of `team`, or the single run on this thread
 /// without one (rayon's iterators would otherwise run on its global pool). Returns the wall
-/// seconds each run took (empty without a pool: nothing to balance).
+/// seconds each run took (empty without a team: nothing to balance).
 pub fn for_each_run<P: Send>(
-    pool: Option<&rayon::ThreadPool>,
+    team: Option<&Team>,
     runs: Vec<P>,
     body: impl Fn(P) + Sync + Send,
 ) -> Vec<f64> {
-    let Some(pool) = pool else {
+    let Some(team) = team else {
         runs.into_iter().for_each(body);
         return Vec::new();
     };
-    let threads = pool.current_num_threads().max(1);
-    assert_eq!(runs.len(), threads, "one run per thread");
+    assert_eq!(runs.len(), team.threads(), "one run per thread");
     let runs: Vec<Mutex<Option<P>>> = runs.into_iter().map(|r| Mutex::new(Some(r))).collect();
-    pool.broadcast(|ctx| {
+    let seconds: Vec<Mutex<f64>> = runs.iter().map(|_| Mutex::new(0.0)).collect();
+    let stage = |t: usize| {
         let start = Instant::now();
-        if let Some(run) = runs[ctx.index()].lock().expect("not poisoned").take() {
+        if let Some(run) = runs[t].lock().expect("not poisoned").take() {
             body(run);
         }
-        start.elapsed().as_secs_f64()
-    })
+        *seconds[t].lock().expect("not poisoned") = start.elapsed().as_secs_f64();
+    };
+    team.session(|| team.run(&stage));
+    seconds.into_iter().map(|s| s.into_inner().expect("not poisoned")).collect()
 }
 
 /// `items` cut at `cuts` (scaled by `per_cut`, e.g. 2 slots per pair): one slice per run.
@@ -194,11 +198,11 @@ mod tests {
     }
 
     #[test]
-    fn with_a_pool_run_t_runs_once_on_thread_t_every_time() {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+    fn with_a_team_run_t_runs_once_on_thread_t_every_time() {
+        let team = Team::new(3);
         for _ in 0..5 {
             let seen = Mutex::new(Vec::new());
-            let secs = for_each_run(Some(&pool), vec![0usize, 1, 2], |k| {
+            let secs = for_each_run(Some(&team), vec![0usize, 1, 2], |k| {
                 seen.lock().unwrap().push((k, rayon::current_thread_index().unwrap()));
             });
             let mut seen = seen.into_inner().unwrap();

@@ -209,6 +209,23 @@ impl PhaseTally {
     }
 }
 
+/// Gravity `elapsed` steps into a ramp of `ramp_steps` steps from `g0` to `g1`, m/s².
+fn ramp_gravity(g0: f64, g1: f64, elapsed: u64, ramp_steps: u64) -> f64 {
+    g0 + (g1 - g0) * (elapsed as f64 / ramp_steps as f64)
+}
+
+/// The first step whose time `step · dt` exceeds `limit` (the pouring time limit's check), s.
+fn first_step_after(limit: f64, dt: f64) -> u64 {
+    let mut k = (limit / dt).max(0.0).floor() as u64;
+    while k > 0 && (k - 1) as f64 * dt > limit {
+        k -= 1;
+    }
+    while k as f64 * dt <= limit {
+        k += 1;
+    }
+    k
+}
+
 /// A progress report.
 #[derive(Debug, Clone)]
 pub struct Progress {
@@ -742,8 +759,7 @@ impl Runner<'_> {
                     let g1 = self.target_gravity(t);
                     let elapsed = step - since;
                     if elapsed <= ramp_steps {
-                        let g = g0 + (g1 - g0) * (elapsed as f64 / ramp_steps as f64);
-                        self.sim.set_gravity(g);
+                        self.sim.set_gravity(ramp_gravity(g0, g1, elapsed, ramp_steps));
                         (Phase::Ramping, Some(t))
                     } else {
                         if step % CHECK_EVERY == 0 {
@@ -835,13 +851,66 @@ impl Runner<'_> {
                 }
                 self.sim.remove_below(removal_level);
             }
+            // This step, then the following steps at which no hook above would act (only the
+            // ramp's gravity changes), in one hand-over to the simulation's threads.
+            let quiet = self.quiet_steps(step, ctl.abort_at_step, interval, ramp_steps);
+            let ramp = match self.stage {
+                Stage::Relaxing { target, since_step, .. } if step - since_step <= ramp_steps => {
+                    Some((spec.gravity, self.target_gravity(target), since_step))
+                }
+                _ => None,
+            };
             let movable = self.movable_now();
             let targets = &spec.relaxation.targets;
-            self.tally.step(phase, target, movable, || {
-                target.map(|t| targets[t].name.clone()).unwrap_or_default()
-            });
-            self.sim.step()?;
+            let tally = &mut self.tally;
+            self.sim.with_pool(|sim| {
+                for k in step..step + quiet {
+                    if let Some((g0, g1, since)) = ramp.filter(|_| k > step) {
+                        sim.set_gravity(ramp_gravity(g0, g1, k - since, ramp_steps));
+                    }
+                    tally.step(phase, target, movable, || {
+                        target.map(|t| targets[t].name.clone()).unwrap_or_default()
+                    });
+                    sim.step()?;
+                }
+                Ok::<_, JobError>(())
+            })?;
         }
+    }
+
+    /// How many steps from `step` on (at least 1) may run before the next step at which a hook
+    /// of [`Job::drive`] may act: the next check (every [`CHECK_EVERY`] steps, which the
+    /// removals and reports fall on too), insertion attempt or pouring time limit, frame, end
+    /// of a gravity ramp, or the step a test aborts at.
+    fn quiet_steps(&self, step: u64, abort_at: Option<u64>, interval: u64, ramp_steps: u64) -> u64 {
+        const { assert!(REMOVE_EVERY % CHECK_EVERY == 0 && REPORT_EVERY % CHECK_EVERY == 0) };
+        let until_multiple = |of: u64, from: u64| of - (step - from) % of;
+        let mut next = until_multiple(CHECK_EVERY, 0);
+        if let Some(a) = abort_at.filter(|&a| a > step) {
+            next = next.min(a - step);
+        }
+        let since = match self.stage {
+            Stage::Pouring(_) | Stage::Raining(..) => {
+                next = next.min(until_multiple(interval, 0));
+                let limit = first_step_after(self.spec.pour.max_time, self.spec.integrator.dt);
+                if limit > step {
+                    next = next.min(limit - step);
+                }
+                0
+            }
+            Stage::Relaxing { since_step, .. } => {
+                let ramp_end = since_step + ramp_steps + 1;
+                if ramp_end > step {
+                    next = next.min(ramp_end - step);
+                }
+                since_step
+            }
+            Stage::Settling { .. } | Stage::Done => 0,
+        };
+        if let Some(every) = self.frame_steps() {
+            next = next.min(until_multiple(every, since));
+        }
+        next
     }
 
     /// Whether pouring is over (checked before each insertion attempt): the target count is
@@ -979,5 +1048,25 @@ impl Runner<'_> {
     fn start_relaxation(&mut self, target: usize, since_step: u64) {
         self.sim.set_gravity(self.spec.gravity);
         self.stage = Stage::Relaxing { target, since_step, calm_steps: 0 };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_pouring_limit_step_is_the_first_whose_time_exceeds_the_limit() {
+        for (limit, dt) in [(0.1, 1e-3), (0.3, 1e-4), (1.0, 5e-6), (0.0, 1e-3), (2.5e-5, 5e-6)] {
+            let brute = (0..).find(|&k| k as f64 * dt > limit).expect("some step");
+            assert_eq!(first_step_after(limit, dt), brute, "limit {limit} s, dt {dt} s");
+        }
+    }
+
+    #[test]
+    fn a_ramp_reaches_its_end_gravity() {
+        assert_eq!(ramp_gravity(9.81, 8.829, 0, 100), 9.81);
+        assert_eq!(ramp_gravity(9.81, 8.829, 100, 100), 8.829);
+        assert!((ramp_gravity(9.81, 8.829, 50, 100) - 9.3195).abs() < 1e-12);
     }
 }
