@@ -47,6 +47,10 @@ pub struct Team {
     active: AtomicBool,
     /// The first panic of a follower's run, re-raised on the driver.
     panic: Mutex<Option<Box<dyn Any + Send>>>,
+    /// Whether waiting threads spin: not when the team has more threads than the machine has
+    /// cores (then the thread waited for may need the waiting one's core; measured with 4
+    /// threads on 2 cores, spinning cost 4-18 %).
+    spin: bool,
 }
 
 // SAFETY: `stage` is written only by the driver while no follower can read it (see `run`),
@@ -68,6 +72,7 @@ impl Team {
             threads: Mutex::new(vec![None; threads]),
             active: AtomicBool::new(false),
             panic: Mutex::new(None),
+            spin: std::thread::available_parallelism().is_ok_and(|cores| threads <= cores.get()),
         }
     }
 
@@ -124,7 +129,7 @@ impl Team {
         self.publish(Some(stage));
         let mine = catch_unwind(AssertUnwindSafe(|| stage(0)));
         let followers = self.threads() - 1;
-        let mut wait = Wait::new();
+        let mut wait = Wait::new(self.spin);
         while self.done.load(Ordering::Acquire) < followers {
             wait.pause();
         }
@@ -171,13 +176,13 @@ impl Team {
 
     /// Spins, then parks, until the generation moves past `seen`; returns the new one.
     fn wait_for_generation(&self, t: usize, seen: u64) -> u64 {
-        let mut wait = Wait::new();
+        let mut wait = Wait::new(self.spin);
         loop {
             let now = self.generation.load(Ordering::SeqCst);
             if now != seen {
                 return now;
             }
-            if wait.waited() < SPIN_BEFORE_PARK {
+            if self.spin && wait.waited() < SPIN_BEFORE_PARK {
                 wait.pause();
                 continue;
             }
@@ -201,8 +206,9 @@ struct Wait {
 }
 
 impl Wait {
-    fn new() -> Self {
-        Self { began: Instant::now(), polls: 0, yielding: false }
+    /// A wait that spins first, or yields from the start (`spin` false).
+    fn new(spin: bool) -> Self {
+        Self { began: Instant::now(), polls: 0, yielding: !spin }
     }
 
     /// Time since the wait began (read every 64 polls while spinning).

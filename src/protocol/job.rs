@@ -386,6 +386,16 @@ fn job_simulation(state: SimState, params: &EngineParams, threads: usize) -> Sim
 
 /// Runs (or resumes) a job to the end.
 pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobError> {
+    run_job_stepping(spec, ctl, true)
+}
+
+/// [`run_job`], stepping in batches of quiet steps (`batched`, see [`Runner::quiet_steps`])
+/// or one step at a time (the tests' reference).
+fn run_job_stepping(
+    spec: &JobSpec,
+    ctl: JobControl<'_>,
+    batched: bool,
+) -> Result<JobOutput, JobError> {
     let wall = Instant::now();
     let spec_json = serde_json::to_string(spec).map_err(JobError::EncodeSpec)?;
     let params = EngineParams {
@@ -436,6 +446,7 @@ pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobErro
             spec_json,
             tally: PhaseTally::new(spec.integrator.dt),
             movable_cache: None,
+            batched,
         },
         None => {
             let state = SimState { gravity: spec.gravity, ..Default::default() };
@@ -460,6 +471,7 @@ pub fn run_job(spec: &JobSpec, ctl: JobControl<'_>) -> Result<JobOutput, JobErro
                 spec_json,
                 tally: PhaseTally::new(spec.integrator.dt),
                 movable_cache: None,
+                batched,
             }
         }
     };
@@ -561,6 +573,8 @@ struct Runner<'s> {
     /// (particles present, movable among them) when last counted: particles come and go only
     /// at insertions and removals, so a count is reused while the total is unchanged.
     movable_cache: Option<(usize, usize)>,
+    /// Whether quiet steps run in batches ([`Runner::quiet_steps`]); off only in a test.
+    batched: bool,
 }
 
 impl Runner<'_> {
@@ -879,11 +893,14 @@ impl Runner<'_> {
     }
 
     /// How many steps from `step` on (at least 1) may run before the next step at which a hook
-    /// of [`Job::drive`] may act: the next check (every [`CHECK_EVERY`] steps, which the
+    /// of [`Runner::drive`] may act: the next check (every [`CHECK_EVERY`] steps, which the
     /// removals and reports fall on too), insertion attempt or pouring time limit, frame, end
     /// of a gravity ramp, or the step a test aborts at.
     fn quiet_steps(&self, step: u64, abort_at: Option<u64>, interval: u64, ramp_steps: u64) -> u64 {
         const { assert!(REMOVE_EVERY % CHECK_EVERY == 0 && REPORT_EVERY % CHECK_EVERY == 0) };
+        if !self.batched {
+            return 1;
+        }
         let until_multiple = |of: u64, from: u64| of - (step - from) % of;
         let mut next = until_multiple(CHECK_EVERY, 0);
         if let Some(a) = abort_at.filter(|&a| a > step) {
@@ -1054,6 +1071,58 @@ impl Runner<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Batches of quiet steps must run exactly the steps and hooks of one step at a time:
+    /// every gravity of a ramp, every frame, insertion and check at its own step.
+    #[test]
+    fn batched_steps_give_the_bits_of_single_steps() {
+        #[derive(Default)]
+        struct Seen(Vec<String>);
+        impl StateSink for Seen {
+            fn record(&mut self, state: &RecordedState) -> Result<(), SinkError> {
+                self.0.push(format!("{} {:?}", state.name, state.snapshot));
+                Ok(())
+            }
+            fn frame(&mut self, frame: &Frame<'_>) -> Result<(), SinkError> {
+                let (p, g) = (frame.position, frame.gravity);
+                self.0.push(format!("{p:?} {g:?} {:?}", frame.particles.gear));
+                Ok(())
+            }
+        }
+        let mut spec = JobSpec { particles: 40, seed: 3, ..Default::default() };
+        spec.integrator.dt = 5e-6;
+        spec.pour.insertion_rate = 100.0;
+        spec.pour.source_width = 3.0;
+        spec.relaxation.ramp_time = 0.02;
+        spec.rest.kinetic_energy_factor = 1e-5;
+        spec.rest.ignore_most_energetic = 2;
+        // Frames every 333 steps: off the checks' and insertions' multiples.
+        spec.output.frames_every = Some(333.0 * spec.integrator.dt);
+        let run = |threads: usize, batched: bool| {
+            let cancel = AtomicBool::new(false);
+            let mut sink = Seen::default();
+            let ctl = JobControl {
+                threads,
+                checkpoints: None,
+                checkpoint_interval: Duration::from_secs(3600),
+                cancel: &cancel,
+                progress: &mut |_: &Progress| {},
+                warn: &mut |_: &str| {},
+                sink: &mut sink,
+                abort_at_step: None,
+            };
+            run_job_stepping(&spec, ctl, batched).expect("the job runs");
+            sink.0
+        };
+        let single = run(1, false);
+        assert!(single.iter().filter(|s| s.starts_with("FramePosition")).count() > 10);
+        assert!(single.iter().any(|s| s.starts_with("post ")));
+        let batched = run(2, true);
+        assert_eq!(single.len(), batched.len(), "as many frames and states");
+        for (a, b) in single.iter().zip(&batched) {
+            assert!(a == b, "differs: {}", &a[..a.len().min(80)]);
+        }
+    }
 
     #[test]
     fn the_pouring_limit_step_is_the_first_whose_time_exceeds_the_limit() {

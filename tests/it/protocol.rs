@@ -257,7 +257,8 @@ fn a_job_killed_and_resumed_ends_bit_identical() {
     for kill in kills.iter().copied().map(Some).chain([None]) {
         let mut progress = |_: &Progress| {};
         let ctl = JobControl {
-            threads: 1,
+            // The reference ran on one thread: the same bits on two, across kills.
+            threads: 2,
             checkpoints: Some(&store),
             checkpoint_interval: Duration::from_millis(1),
             cancel: &cancel,
