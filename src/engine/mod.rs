@@ -224,7 +224,7 @@ pub struct Simulation {
     law: ContactLaw,
     scratch: Scratch,
     /// Worker threads of the force loop; `None` runs everything on the calling thread.
-    pool: Option<std::sync::Arc<Team>>,
+    team: Option<std::sync::Arc<Team>>,
     /// Where the narrow phase's runs of pairs are cut, moved after every step towards equal
     /// time per thread (speed only, see [`runs`]); the predictor and the corrector follow it
     /// (`Scratch::row_cuts`).
@@ -538,13 +538,13 @@ impl Simulation {
         if state.gear_dt == 0.0 {
             state.gear_dt = dt;
         }
-        let pool = (threads > 1).then(|| std::sync::Arc::new(Team::new(threads)));
+        let team = (threads > 1).then(|| std::sync::Arc::new(Team::new(threads)));
         Self {
             law: ContactLaw::new(&params.material, dt),
             state,
             params,
             scratch: Scratch::default(),
-            pool,
+            team,
             pair_split: RunSplit::even(threads.max(1)),
             memory_live: false,
             row_sort_every: None,
@@ -773,7 +773,7 @@ impl Simulation {
     /// the calling thread: a loop of many steps pays one hand-over to the pool and back
     /// instead of one per step. Without a pool (one thread), `f` runs here.
     pub fn with_pool<R: Send>(&mut self, f: impl FnOnce(&mut Self) -> R + Send) -> R {
-        match self.pool.clone() {
+        match self.team.clone() {
             Some(team) => team.session(|| f(self)),
             None => f(self),
         }
@@ -854,7 +854,7 @@ impl Simulation {
         let check = s.list.displacement_check(n);
         let moved = AtomicBool::new(check.is_none());
         let isa = self.isa;
-        let seconds = for_each_run(self.pool.as_deref(), pieces, |(k0, rows, world, velocity)| {
+        let seconds = for_each_run(self.team.as_deref(), pieces, |(k0, rows, world, velocity)| {
             let run = PredictRun { k0, rows, world, velocity, padded, stride, inv_dt, check };
             if isa.run(run) {
                 moved.store(true, Ordering::Relaxed);
@@ -988,7 +988,7 @@ impl Simulation {
         s.ends_start.clear();
         s.ends.clear();
         s.reach.clear();
-        if self.pool.is_some() {
+        if self.team.is_some() {
             s.end_load.resize(2 * pairs.len(), [0.0; 3]);
             build_ends(pairs, p.len(), &mut s.ends_start, &mut s.ends);
             s.reach.push(0);
@@ -1014,7 +1014,7 @@ impl Simulation {
             &self.params.material,
         );
         let isa = self.isa;
-        if self.pool.is_none() {
+        if self.team.is_none() {
             // One thread: the loads go straight into the rows' sums.
             s.row_load.clear();
             s.row_load.resize(p.len(), [0.0; 3]);
@@ -1080,7 +1080,7 @@ impl Simulation {
             touching.fetch_add(run_touching, Ordering::Relaxed);
         };
         let seconds =
-            for_each_run(self.pool.as_deref(), runs, |((own, (first, rows)), ahead, behind)| {
+            for_each_run(self.team.as_deref(), runs, |((own, (first, rows)), ahead, behind)| {
                 evaluate(own, first, rows);
                 // Then the contested pairs next to the run, a chunk at a time, until the
                 // neighbour's claims meet this run's (their rows are shared: no row sums).
@@ -1147,7 +1147,7 @@ impl Simulation {
             gravity: g,
             half_dt2,
         };
-        let seconds = for_each_run(self.pool.as_deref(), pieces, |(k0, rows)| {
+        let seconds = for_each_run(self.team.as_deref(), pieces, |(k0, rows)| {
             isa.run(CorrectRun { k0, rows, inputs: &inputs })
         });
         self.parallel.correct.add(&seconds);

@@ -198,7 +198,8 @@ impl Team {
     }
 }
 
-/// A poll loop's pause: a spin hint for the first [`SPIN_BEFORE_YIELD`], then a yield.
+/// A poll loop's pause: a spin hint for the first [`SPIN_BEFORE_YIELD`] (the clock read every 64
+/// polls), then a yield.
 struct Wait {
     began: Instant,
     polls: u32,
@@ -211,7 +212,7 @@ impl Wait {
         Self { began: Instant::now(), polls: 0, yielding: !spin }
     }
 
-    /// Time since the wait began (read every 64 polls while spinning).
+    /// Time since the wait began.
     fn waited(&self) -> Duration {
         self.began.elapsed()
     }
