@@ -79,6 +79,12 @@ pub struct BenchConfig {
     /// Run the hot loops as built for any x86-64 even where the processor has AVX2
     /// ([`crate::engine::Isa`]; the same bits), to time what the AVX2 copy gains.
     pub baseline_isa: bool,
+    /// Also time a second simulation of the same heap on this many threads, the two in
+    /// alternating blocks of `block_steps` steps, so that the host's drift (a virtual CPU
+    /// slowed for seconds) hits both alike: a paired speed-up within one process.
+    pub versus_threads: Option<usize>,
+    /// Steps per block with `versus_threads` (otherwise unused).
+    pub block_steps: u64,
 }
 
 /// The benchmark's result, printed as one JSON line.
@@ -111,6 +117,29 @@ pub struct BenchReport {
     /// threads were busy (`busy`: summed run time / (threads × stage wall time)) and how even
     /// its runs were (`balance`: mean run / slowest run); `None` on one thread.
     pub parallel: Option<ParallelEfficiency>,
+    /// With `--versus-threads`: the second simulation's rate and the paired speed-up.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub versus: Option<VersusReport>,
+}
+
+/// [`BenchReport::versus`]: the same heap on `threads` threads, timed in alternating blocks
+/// with the main configuration (the first of each pair of blocks alternates too).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct VersusReport {
+    pub threads: usize,
+    pub particle_steps_per_second: f64,
+    /// Its wall time over the main configuration's for the same steps: how much faster the
+    /// main configuration is (e.g. two threads against one).
+    pub speedup: f64,
+    /// The same ratio per block: median, smallest and largest.
+    pub speedup_median: f64,
+    pub speedup_min: f64,
+    pub speedup_max: f64,
+    pub blocks: usize,
+    pub block_steps: u64,
+    /// Whether both simulations ended with the same bits (positions, orientations and their
+    /// derivatives): they must, whatever their thread counts.
+    pub same_state: bool,
 }
 
 /// [`BenchReport::parallel`].
@@ -222,28 +251,67 @@ fn time_state(
     // The first sort falls on the untimed first step.
     state.steps = 0;
     let dt = params.integrator.dt;
-    let mut sim = Simulation::new(state, params, cfg.threads);
-    sim.set_dt(dt);
-    sim.set_row_sort(cfg.sort_every);
-    if cfg.baseline_isa {
-        sim.set_isa(crate::engine::Isa::BASELINE);
-    }
-    // One step outside the timing builds the neighbour list.
-    sim.step()?;
-    let rebuilds_before = sim.neighbour_rebuilds();
-    sim.times = StageTimes::default();
-    sim.parallel = Default::default();
-    progress(&format!("timing {} steps at dt = {dt:e} s on {} thread(s)", cfg.steps, cfg.threads));
-    let start = Instant::now();
-    let contacts_seen = sim.with_pool(|sim| {
-        let mut seen = 0u64;
-        for _ in 0..cfg.steps {
-            sim.step()?;
-            seen += sim.touching_pairs() as u64;
+    let prepared = |state: SimState, threads: usize| -> Result<Simulation, BenchError> {
+        let mut sim = Simulation::new(state, params.clone(), threads);
+        sim.set_dt(dt);
+        sim.set_row_sort(cfg.sort_every);
+        if cfg.baseline_isa {
+            sim.set_isa(crate::engine::Isa::BASELINE);
         }
-        Ok::<_, EngineError>(seen)
-    })?;
-    let seconds = start.elapsed().as_secs_f64();
+        // One step outside the timing builds the neighbour list.
+        sim.step()?;
+        sim.times = StageTimes::default();
+        sim.parallel = Default::default();
+        Ok(sim)
+    };
+    let mut other = match cfg.versus_threads {
+        Some(threads) => Some(prepared(state.clone(), threads)?),
+        None => None,
+    };
+    let mut sim = prepared(state, cfg.threads)?;
+    let rebuilds_before = sim.neighbour_rebuilds();
+    progress(&format!("timing {} steps at dt = {dt:e} s on {} thread(s)", cfg.steps, cfg.threads));
+    // Wall seconds and touching pairs seen over `steps` steps.
+    let timed = |sim: &mut Simulation, steps: u64| -> Result<(f64, u64), EngineError> {
+        let start = Instant::now();
+        let seen = sim.with_pool(|sim| {
+            let mut seen = 0u64;
+            for _ in 0..steps {
+                sim.step()?;
+                seen += sim.touching_pairs() as u64;
+            }
+            Ok::<_, EngineError>(seen)
+        })?;
+        Ok((start.elapsed().as_secs_f64(), seen))
+    };
+    let (seconds, contacts_seen, versus) = match other.as_mut() {
+        None => {
+            let (seconds, seen) = timed(&mut sim, cfg.steps)?;
+            (seconds, seen, None)
+        }
+        Some(other) => {
+            let block = cfg.block_steps.max(1);
+            let (mut seconds, mut seen, mut blocks) = (0.0, 0, Vec::new());
+            let mut left = cfg.steps;
+            while left > 0 {
+                let k = left.min(block);
+                let (main, versus) = if blocks.len() % 2 == 0 {
+                    let main = timed(&mut sim, k)?;
+                    (main, timed(other, k)?.0)
+                } else {
+                    let versus = timed(other, k)?.0;
+                    (timed(&mut sim, k)?, versus)
+                };
+                seconds += main.0;
+                seen += main.1;
+                blocks.push((main.0, versus));
+                left -= k;
+            }
+            let threads = cfg.versus_threads.unwrap_or(1);
+            let versus = versus_report(&sim, other, threads, &blocks, block, cfg.steps);
+            (seconds, seen, Some(versus))
+        }
+    };
     let movable = sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
     let contacts = contacts_seen as f64 / cfg.steps.max(1) as f64;
     let narrow_phase = sim.narrow_phase_census(20);
@@ -279,7 +347,44 @@ fn time_state(
         isa: sim.isa().name().to_owned(),
         parallel: (cfg.threads > 1)
             .then(|| ParallelEfficiency::new(&sim.parallel, &sim.times, cfg.threads)),
+        versus,
     })
+}
+
+/// The versus simulation's figures from the per-block wall seconds `(main, versus)`.
+fn versus_report(
+    sim: &Simulation,
+    other: &Simulation,
+    threads: usize,
+    blocks: &[(f64, f64)],
+    block_steps: u64,
+    steps: u64,
+) -> VersusReport {
+    let movable = other.state_view().particles.fixed.iter().filter(|f| !**f).count();
+    let (main, versus): (f64, f64) =
+        blocks.iter().fold((0.0, 0.0), |(a, b), &(m, v)| (a + m, b + v));
+    let mut ratios: Vec<f64> = blocks.iter().map(|&(m, v)| v / m).collect();
+    ratios.sort_by(f64::total_cmp);
+    let median = match ratios.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => ratios[n / 2],
+        n => 0.5 * (ratios[n / 2 - 1] + ratios[n / 2]),
+    };
+    let (a, b) = (sim.particles_in_id_order(), other.particles_in_id_order());
+    let bits = |g: &[[f64; 3]]| g.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let same_state =
+        a.id == b.id && (0..a.gear.len()).all(|k| bits(&a.gear[k]) == bits(&b.gear[k]));
+    VersusReport {
+        threads,
+        particle_steps_per_second: movable as f64 * steps as f64 / versus,
+        speedup: versus / main,
+        speedup_median: median,
+        speedup_min: ratios.first().copied().unwrap_or(f64::NAN),
+        speedup_max: ratios.last().copied().unwrap_or(f64::NAN),
+        blocks: blocks.len(),
+        block_steps,
+        same_state,
+    }
 }
 
 /// `state` with its rows in a random order drawn from `seed`: ids are renumbered to the new row

@@ -193,6 +193,14 @@ enum Command {
         /// same bits), to time what the AVX2 copy gains.
         #[arg(long)]
         baseline_isa: bool,
+        /// Also time the same heap on this many threads, the two simulations in alternating
+        /// blocks of --block-steps steps (paired against the host's drift); the JSON line's
+        /// `versus` gives its rate and the speed-up of --threads over it, whole and per block.
+        #[arg(long, value_name = "THREADS", value_parser = clap::value_parser!(u64).range(1..))]
+        versus_threads: Option<u64>,
+        /// Steps per block with --versus-threads.
+        #[arg(long, default_value_t = 250, value_parser = clap::value_parser!(u64).range(1..))]
+        block_steps: u64,
     },
 }
 
@@ -355,6 +363,8 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
             state,
             checkpoint,
             baseline_isa,
+            versus_threads,
+            block_steps,
         } => {
             let cache_dir = if no_cache {
                 None
@@ -376,6 +386,8 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
                 state_dir: state,
                 checkpoint,
                 baseline_isa,
+                versus_threads: versus_threads.map(|t| t as usize),
+                block_steps,
             };
             let report = sandpile::bench::run(&cfg, &mut |line| eprintln!("{line}"))?;
             println!("{}", serde_json::to_string(&report)?);

@@ -478,6 +478,39 @@ fn a_heap_with_its_rows_shuffled_moves_as_the_original() {
     assert!(worst < 1e-9, "largest velocity difference {worst:e} (m/s or rad/s)");
 }
 
+#[test]
+fn bench_versus_threads_times_both_simulations_in_blocks_to_the_same_bits() {
+    // `study bench --versus-threads`: a second simulation of the same heap on other threads,
+    // in alternating blocks; both must take every step and end with the same bits.
+    let cfg = sandpile::bench::BenchConfig {
+        particles: 120,
+        steps: 30,
+        threads: 2,
+        seed: 5,
+        cache_dir: None,
+        shuffle: Some(3),
+        sort_every: Some(8),
+        state_dir: None,
+        checkpoint: None,
+        baseline_isa: false,
+        versus_threads: Some(1),
+        block_steps: 7,
+    };
+    let report = sandpile::bench::run(&cfg, &mut |_| {}).unwrap();
+    let versus = report.versus.expect("a versus report");
+    assert_eq!((versus.threads, versus.blocks, versus.block_steps), (1, 5, 7));
+    assert!(versus.same_state, "the two simulations ended apart");
+    assert!(versus.speedup.is_finite() && versus.speedup > 0.0);
+    assert!(versus.speedup_min <= versus.speedup_median);
+    assert!(versus.speedup_median <= versus.speedup_max);
+    let rates = versus.particle_steps_per_second / report.particle_steps_per_second;
+    assert!((rates * versus.speedup - 1.0).abs() < 1e-9, "rates and speed-up disagree");
+    // Without it the JSON line has no `versus` key (users' scripts read the line).
+    let plain = sandpile::bench::BenchConfig { versus_threads: None, ..cfg };
+    let line = serde_json::to_string(&sandpile::bench::run(&plain, &mut |_| {}).unwrap()).unwrap();
+    assert!(!line.contains("versus"), "{line}");
+}
+
 /// A small settled heap for the row-order tests.
 fn small_heap() -> SimState {
     sandpile::bench::build_settled_heap(150, 3, 1, &mut |_| {}).unwrap()

@@ -518,6 +518,8 @@ fn a_job_checkpoint_can_be_read_back_and_timed() {
         state_dir: None,
         checkpoint: Some(dir.path().to_owned()),
         baseline_isa: false,
+        versus_threads: None,
+        block_steps: 250,
     };
     let report = sandpile::bench::run(&cfg, &mut |_| {}).unwrap();
     assert_eq!(report.particles, movable);
