@@ -1846,6 +1846,44 @@ mod tests {
         }
     }
 
+    /// A follower that does not come (its virtual CPU taken away by the host) has its runs
+    /// taken by the driver: the same bits as one thread, through a stretch where the driver
+    /// runs every stage alone and stretches where the followers come back.
+    #[test]
+    fn runs_taken_from_a_late_follower_give_the_bits_of_one_thread() {
+        let drop = |threads: usize| {
+            let mut params = EngineParams::default();
+            params.integrator.dt = 1e-5;
+            let state = SimState { gravity: 9.81, gear_dt: 1e-5, ..Default::default() };
+            let mut sim = Simulation::new(state, params, threads);
+            let shape = crate::model::params::ShapeParams::default();
+            let mut rng = crate::model::rng::SimRng::from_seed_u64(8);
+            for k in 0..60 {
+                let poly = crate::geometry::random_polygon(&mut rng, &shape);
+                let (x, y) = (((k % 6) as f64 - 2.5) * 0.0085, 0.006 + (k / 6) as f64 * 0.0085);
+                sim.add_particle(&poly, vec2(x, y), 0.0, Vec2::zeros(), 0.0, false).unwrap();
+            }
+            crate::engine::floor::add_floor(&mut sim, &mut rng, &shape, 0.2).unwrap();
+            sim
+        };
+        let mut one = drop(1);
+        let mut three = drop(3);
+        for stretch in 0..6 {
+            if let Some(team) = &three.team {
+                team.hold_followers(stretch % 2 == 1);
+            }
+            for _ in 0..1000 {
+                one.step().unwrap();
+                three.step().unwrap();
+            }
+        }
+        assert!(one.touching_pairs() > 20, "{} touching pairs", one.touching_pairs());
+        let bits = |s: &Simulation| -> Vec<u64> {
+            s.state.particles.gear.iter().flatten().flatten().map(|x| x.to_bits()).collect()
+        };
+        assert_eq!(bits(&one), bits(&three));
+    }
+
     #[test]
     fn gear_runs_cover_every_row_once() {
         let mut gear: [Vec<Coords>; GEAR_ORDER] = Default::default();

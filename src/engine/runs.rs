@@ -3,14 +3,17 @@
 //! phase's; the predictor and the corrector cut their rows where its runs meet).
 //!
 //! Speed only: every item of a loop writes only its own slots, so no result depends on where
-//! the runs are cut (or on which thread runs them). Thread t always runs the t-th run, so the
-//! rows or pairs it wrote in one step are its own again in the next and stay in its core's
-//! cache. Boundaries follow measured time, not item counts: at the bottom of a heap a pair is
+//! the runs are cut (or on which thread runs them). Thread t runs the t-th run, so the rows
+//! or pairs it wrote in one step are its own again in the next and stay in its core's cache;
+//! a run whose thread has not come for it when another thread is done is taken by that one. Boundaries follow measured time, not item counts: at the bottom of a heap a pair is
 //! more often touching (and dearer) than at its top, and a virtual CPU may be slowed by its
 //! host; equal item counts left one thread waiting 10–15 % of the narrow phase for the other.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
+
+use crossbeam_utils::CachePadded;
 
 use super::team::Team;
 
@@ -140,9 +143,12 @@ impl RunSplit {
     }
 }
 
-/// Runs `body` on every run: run t on thread t of `team`, or the single run on this thread
-/// without one (rayon's iterators would otherwise run on its global pool). Returns the wall
-/// seconds each run took (empty without a team: nothing to balance).
+/// Runs `body` on every run: run t on thread t of `team` (what a thread wrote in one step is
+/// in its core's cache in the next), or the single run on this thread without one (rayon's
+/// iterators would otherwise run on its global pool). A thread done with its run takes any run
+/// that nobody has begun, so that a thread whose virtual CPU the host has taken away holds the
+/// stage up only if it was in the middle of its run. Returns the wall seconds each run took,
+/// wherever it ran (empty without a team: nothing to balance).
 pub fn for_each_run<P: Send>(
     team: Option<&Team>,
     runs: Vec<P>,
@@ -154,13 +160,21 @@ pub fn for_each_run<P: Send>(
     };
     assert_eq!(runs.len(), team.threads(), "one run per thread");
     let runs: Vec<Mutex<Option<P>>> = runs.into_iter().map(|r| Mutex::new(Some(r))).collect();
+    let begun: Vec<CachePadded<AtomicBool>> =
+        runs.iter().map(|_| CachePadded::new(AtomicBool::new(false))).collect();
     let seconds: Vec<Mutex<f64>> = runs.iter().map(|_| Mutex::new(0.0)).collect();
     let stage = |t: usize| {
-        let start = Instant::now();
-        if let Some(run) = runs[t].lock().expect("not poisoned").take() {
-            body(run);
+        let others = (0..runs.len()).filter(|&k| k != t);
+        for k in std::iter::once(t).chain(others) {
+            if begun[k].load(Ordering::Relaxed) || begun[k].swap(true, Ordering::Relaxed) {
+                continue;
+            }
+            let start = Instant::now();
+            if let Some(run) = runs[k].lock().expect("not poisoned").take() {
+                body(run);
+            }
+            *seconds[k].lock().expect("not poisoned") = start.elapsed().as_secs_f64();
         }
-        *seconds[t].lock().expect("not poisoned") = start.elapsed().as_secs_f64();
     };
     team.session(|| team.run(&stage));
     seconds.into_iter().map(|s| s.into_inner().expect("not poisoned")).collect()
@@ -198,19 +212,26 @@ mod tests {
     }
 
     #[test]
-    fn with_a_team_run_t_runs_once_on_thread_t_every_time() {
+    fn with_a_team_every_run_runs_once_and_followers_on_time_run_their_own() {
         let team = Team::new(3);
-        for _ in 0..5 {
+        let mut own = 0;
+        for _ in 0..200 {
             let seen = Mutex::new(Vec::new());
             let secs = for_each_run(Some(&team), vec![0usize, 1, 2], |k| {
+                // Long enough that a follower that is on time begins its own run.
+                std::thread::sleep(std::time::Duration::from_micros(200));
                 seen.lock().unwrap().push((k, rayon::current_thread_index().unwrap()));
             });
             let mut seen = seen.into_inner().unwrap();
             seen.sort();
-            assert_eq!(seen, [(0, 0), (1, 1), (2, 2)]);
+            assert_eq!(seen.iter().map(|s| s.0).collect::<Vec<_>>(), [0, 1, 2]);
+            own += seen.iter().filter(|&&(k, t)| k == t && t != 0).count();
             assert_eq!(secs.len(), 3);
-            assert!(secs.iter().all(|&s| s >= 0.0));
+            assert!(secs.iter().all(|&s| s >= 200e-6), "{secs:?}");
         }
+        // Followers on time run their own runs (a late one has its run taken by another; how
+        // often depends on the machine's load, here tests run side by side).
+        assert!(own > 0, "no follower ran its own run in 200 stages");
     }
 
     #[test]
