@@ -270,7 +270,14 @@ fn time_state(
     };
     let mut sim = prepared(state, cfg.threads)?;
     let rebuilds_before = sim.neighbour_rebuilds();
-    progress(&format!("timing {} steps at dt = {dt:e} s on {} thread(s)", cfg.steps, cfg.threads));
+    let against = match cfg.versus_threads {
+        Some(t) => format!(", against {t} thread(s) in blocks of {} steps", cfg.block_steps.max(1)),
+        None => String::new(),
+    };
+    progress(&format!(
+        "timing {} steps at dt = {dt:e} s on {} thread(s){against}",
+        cfg.steps, cfg.threads
+    ));
     // Wall seconds and touching pairs seen over `steps` steps.
     let timed = |sim: &mut Simulation, steps: u64| -> Result<(f64, u64), EngineError> {
         let start = Instant::now();
