@@ -265,7 +265,7 @@ fn time_state(
         Ok(sim)
     };
     let mut other = match cfg.versus_threads {
-        Some(threads) => Some(prepared(state.clone(), threads)?),
+        Some(threads) => Some((threads, prepared(state.clone(), threads)?)),
         None => None,
     };
     let mut sim = prepared(state, cfg.threads)?;
@@ -296,7 +296,7 @@ fn time_state(
             let (seconds, seen) = timed(&mut sim, cfg.steps)?;
             (seconds, seen, None)
         }
-        Some(other) => {
+        Some((threads, other)) => {
             let block = cfg.block_steps.max(1);
             let (mut seconds, mut seen, mut blocks) = (0.0, 0, Vec::new());
             let mut left = cfg.steps;
@@ -314,8 +314,7 @@ fn time_state(
                 blocks.push((main.0, versus));
                 left -= k;
             }
-            let threads = cfg.versus_threads.unwrap_or(1);
-            let versus = versus_report(&sim, other, threads, &blocks, block, cfg.steps);
+            let versus = versus_report(&sim, other, *threads, &blocks, block, cfg.steps);
             (seconds, seen, Some(versus))
         }
     };

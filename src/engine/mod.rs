@@ -1828,22 +1828,37 @@ mod tests {
     #[test]
     fn the_predictor_flags_exactly_the_steps_that_need_a_rebuild() {
         for threads in [1, 2] {
-            let mut params = EngineParams::default();
-            params.integrator.dt = 1e-5;
-            let state = SimState { gravity: 9.81, gear_dt: 1e-5, ..Default::default() };
-            let mut sim = Simulation::new(state, params, threads);
-            let shape = crate::model::params::ShapeParams::default();
-            let mut rng = crate::model::rng::SimRng::from_seed_u64(5);
-            for k in 0..40 {
-                let poly = crate::geometry::random_polygon(&mut rng, &shape);
-                let (x, y) = ((k % 5) as f64 * 0.012, 0.5 + (k / 5) as f64 * 0.012);
-                sim.add_particle(&poly, vec2(x, y), 0.0, Vec2::zeros(), 0.0, false).unwrap();
-            }
+            let (mut sim, _) = polygons_in_rows(threads, 5, 40, 5, 0.012, vec2(0.0, 0.5));
             for _ in 0..3000 {
                 sim.step().unwrap();
             }
             assert!(sim.neighbour_rebuilds() > 5, "{} rebuilds", sim.neighbour_rebuilds());
         }
+    }
+
+    /// `count` random polygons at rest (seed `seed`), `per_row` to a row `spacing` apart from
+    /// `origin` up, under gravity at Δt = 1e-5 s on `threads` threads; with the generator for
+    /// what the test adds next.
+    fn polygons_in_rows(
+        threads: usize,
+        seed: u64,
+        count: usize,
+        per_row: usize,
+        spacing: f64,
+        origin: Vec2,
+    ) -> (Simulation, crate::model::rng::SimRng) {
+        let mut params = EngineParams::default();
+        params.integrator.dt = 1e-5;
+        let state = SimState { gravity: 9.81, gear_dt: 1e-5, ..Default::default() };
+        let mut sim = Simulation::new(state, params, threads);
+        let shape = crate::model::params::ShapeParams::default();
+        let mut rng = crate::model::rng::SimRng::from_seed_u64(seed);
+        for k in 0..count {
+            let poly = crate::geometry::random_polygon(&mut rng, &shape);
+            let at = origin + vec2((k % per_row) as f64, (k / per_row) as f64) * spacing;
+            sim.add_particle(&poly, at, 0.0, Vec2::zeros(), 0.0, false).unwrap();
+        }
+        (sim, rng)
     }
 
     /// A follower that does not come (its virtual CPU taken away by the host) has its runs
@@ -1852,17 +1867,9 @@ mod tests {
     #[test]
     fn runs_taken_from_a_late_follower_give_the_bits_of_one_thread() {
         let drop = |threads: usize| {
-            let mut params = EngineParams::default();
-            params.integrator.dt = 1e-5;
-            let state = SimState { gravity: 9.81, gear_dt: 1e-5, ..Default::default() };
-            let mut sim = Simulation::new(state, params, threads);
+            let origin = vec2(-2.5 * 0.0085, 0.006);
+            let (mut sim, mut rng) = polygons_in_rows(threads, 8, 60, 6, 0.0085, origin);
             let shape = crate::model::params::ShapeParams::default();
-            let mut rng = crate::model::rng::SimRng::from_seed_u64(8);
-            for k in 0..60 {
-                let poly = crate::geometry::random_polygon(&mut rng, &shape);
-                let (x, y) = (((k % 6) as f64 - 2.5) * 0.0085, 0.006 + (k / 6) as f64 * 0.0085);
-                sim.add_particle(&poly, vec2(x, y), 0.0, Vec2::zeros(), 0.0, false).unwrap();
-            }
             crate::engine::floor::add_floor(&mut sim, &mut rng, &shape, 0.2).unwrap();
             sim
         };

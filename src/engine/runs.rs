@@ -5,15 +5,13 @@
 //! Speed only: every item of a loop writes only its own slots, so no result depends on where
 //! the runs are cut (or on which thread runs them). Thread t runs the t-th run, so the rows
 //! or pairs it wrote in one step are its own again in the next and stay in its core's cache;
-//! a run whose thread has not come for it when another thread is done is taken by that one. Boundaries follow measured time, not item counts: at the bottom of a heap a pair is
-//! more often touching (and dearer) than at its top, and a virtual CPU may be slowed by its
-//! host; equal item counts left one thread waiting 10–15 % of the narrow phase for the other.
+//! a run whose thread has not come for it when another thread is done is taken by that one.
+//! Boundaries follow measured time, not item counts: at the bottom of a heap a pair is more
+//! often touching (and dearer) than at its top, and a virtual CPU may be slowed by its host;
+//! equal item counts left one thread waiting 10–15 % of the narrow phase for the other.
 
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Mutex;
 use std::time::Instant;
-
-use crossbeam_utils::CachePadded;
 
 use super::team::Team;
 
@@ -160,19 +158,14 @@ pub fn for_each_run<P: Send>(
     };
     assert_eq!(runs.len(), team.threads(), "one run per thread");
     let runs: Vec<Mutex<Option<P>>> = runs.into_iter().map(|r| Mutex::new(Some(r))).collect();
-    let begun: Vec<CachePadded<AtomicBool>> =
-        runs.iter().map(|_| CachePadded::new(AtomicBool::new(false))).collect();
     let seconds: Vec<Mutex<f64>> = runs.iter().map(|_| Mutex::new(0.0)).collect();
     let stage = |t: usize| {
         let others = (0..runs.len()).filter(|&k| k != t);
         for k in std::iter::once(t).chain(others) {
-            if begun[k].load(Ordering::Relaxed) || begun[k].swap(true, Ordering::Relaxed) {
-                continue;
-            }
+            // Taking the run out of its slot is what claims it.
+            let Some(run) = runs[k].lock().expect("not poisoned").take() else { continue };
             let start = Instant::now();
-            if let Some(run) = runs[k].lock().expect("not poisoned").take() {
-                body(run);
-            }
+            body(run);
             *seconds[k].lock().expect("not poisoned") = start.elapsed().as_secs_f64();
         }
     };
