@@ -385,10 +385,13 @@ fn owned_rows(
     owned
 }
 
-/// Share of the candidate pairs around each cut between two runs of the narrow phase that
-/// either run may take, a chunk at a time: what evens out a thread that its host slowed down
-/// within a step (the cuts themselves follow the time over many steps).
-const CONTESTED_SHARE: f64 = 0.03;
+/// Share of an even run's candidate pairs, around each cut between two runs of the narrow
+/// phase, that either run may take, a chunk at a time: what evens out a thread that its host
+/// slowed down within a step (the cuts themselves follow the time over many steps). On two
+/// threads 10 % of the pairs; their rows are shared (gathered by the corrector), which costs
+/// 0.2 % more instructions per step than 3 % did, and a host that slows one virtual CPU for
+/// 10–40 µs at a time needs the width (paired on such a host, 1.03–1.05 against 3 %).
+const CONTESTED_SHARE: f64 = 0.2;
 
 /// Pairs per claim in a contested part: about 2 µs of work.
 const CHUNK: usize = 32;
@@ -396,7 +399,8 @@ const CHUNK: usize = 32;
 /// `cuts` (T + 1, from 0 to `len`) with a contested part around each inner cut: 2·T cuts,
 /// own part of run 0, contested part, own part of run 1, …, own part of run T − 1.
 fn contested_cuts(cuts: &[usize], len: usize) -> Vec<usize> {
-    let half = ((len as f64 * CONTESTED_SHARE) / 2.0).round() as usize;
+    let runs = (cuts.len() - 1).max(1) as f64;
+    let half = ((len as f64 / runs * CONTESTED_SHARE) / 2.0).round() as usize;
     let mut ext = vec![0];
     for &c in &cuts[1..cuts.len() - 1] {
         let below = *ext.last().expect("starts at 0");
@@ -1718,10 +1722,11 @@ mod tests {
     #[test]
     fn contested_cuts_put_a_part_around_each_inner_cut() {
         let ext = contested_cuts(&[0, 500, 1000], 1000);
-        // 3 % of 1000 pairs: 15 on each side of the cut.
-        assert_eq!(ext, [0, 485, 515, 1000]);
+        // 20 % of an even run of 500 pairs: 50 on each side of the cut.
+        assert_eq!(ext, [0, 450, 550, 1000]);
+        // Three runs: 20 % of 333 pairs, 33 on each side, clamped to the pairs there are.
         let ext = contested_cuts(&[0, 5, 600, 1000], 1000);
-        assert_eq!(ext, [0, 0, 20, 585, 615, 1000]);
+        assert_eq!(ext, [0, 0, 38, 567, 633, 1000]);
         assert_eq!(contested_cuts(&[0, 1000], 1000), [0, 1000]);
         assert_eq!(contested_cuts(&[0, 0, 0], 0), [0, 0, 0, 0]);
     }
