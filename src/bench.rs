@@ -85,7 +85,15 @@ pub struct BenchConfig {
     pub versus_threads: Option<usize>,
     /// Steps per block with `versus_threads` (otherwise unused).
     pub block_steps: u64,
+    /// Untimed steps after the first one and before the timed ones, on every simulation of
+    /// the bench, so that the timing is of the steady state a job runs in: the run cuts of
+    /// two or more threads settle within a few windows of 64 steps, and until then two
+    /// threads at N = 6500 ran 7 % slower (one thread 2 %). None with `steps` 0.
+    pub warmup_steps: u64,
 }
+
+/// [`BenchConfig::warmup_steps`] by default: eight windows of the run balancing.
+pub const WARMUP_STEPS: u64 = 500;
 
 /// The benchmark's result, printed as one JSON line.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -120,6 +128,9 @@ pub struct BenchReport {
     /// With `--versus-threads`: the second simulation's rate and the paired speed-up.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub versus: Option<VersusReport>,
+    /// Untimed steps taken before the timed ones (after the first untimed step).
+    #[serde(default)]
+    pub warmup_steps: u64,
 }
 
 /// [`BenchReport::versus`]: the same heap on `threads` threads, timed in alternating blocks
@@ -251,6 +262,7 @@ fn time_state(
     // The first sort falls on the untimed first step.
     state.steps = 0;
     let dt = params.integrator.dt;
+    let warmup = if cfg.steps > 0 { cfg.warmup_steps } else { 0 };
     let prepared = |state: SimState, threads: usize| -> Result<Simulation, BenchError> {
         let mut sim = Simulation::new(state, params.clone(), threads);
         sim.set_dt(dt);
@@ -258,8 +270,10 @@ fn time_state(
         if cfg.baseline_isa {
             sim.set_isa(crate::engine::Isa::BASELINE);
         }
-        // One step outside the timing builds the neighbour list.
+        // One step outside the timing builds the neighbour list; the warm-up settles the
+        // run cuts.
         sim.step()?;
+        sim.with_pool(|sim| (0..warmup).try_for_each(|_| sim.step()))?;
         sim.times = StageTimes::default();
         sim.parallel = Default::default();
         Ok(sim)
@@ -275,7 +289,7 @@ fn time_state(
         None => String::new(),
     };
     progress(&format!(
-        "timing {} steps at dt = {dt:e} s on {} thread(s){against}",
+        "timing {} steps at dt = {dt:e} s on {} thread(s){against}, after {warmup} untimed",
         cfg.steps, cfg.threads
     ));
     // Wall seconds and touching pairs seen over `steps` steps.
@@ -354,6 +368,7 @@ fn time_state(
         parallel: (cfg.threads > 1)
             .then(|| ParallelEfficiency::new(&sim.parallel, &sim.times, cfg.threads)),
         versus,
+        warmup_steps: warmup,
     })
 }
 

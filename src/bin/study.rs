@@ -201,6 +201,12 @@ enum Command {
         /// Steps per block with --versus-threads.
         #[arg(long, default_value_t = 250, value_parser = clap::value_parser!(u64).range(1..))]
         block_steps: u64,
+        /// Untimed steps before the timed ones (after the first untimed step), on every
+        /// simulation of the bench, so that the run cuts of two or more threads have settled
+        /// (none with --steps 0; 0 to time from the first step, as versions before 2026-12-21
+        /// did).
+        #[arg(long, value_name = "STEPS", default_value_t = sandpile::bench::WARMUP_STEPS)]
+        warmup_steps: u64,
     },
 }
 
@@ -365,6 +371,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
             baseline_isa,
             versus_threads,
             block_steps,
+            warmup_steps,
         } => {
             let cache_dir = if no_cache {
                 None
@@ -388,6 +395,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
                 baseline_isa,
                 versus_threads: versus_threads.map(|t| t as usize),
                 block_steps,
+                warmup_steps,
             };
             let report = sandpile::bench::run(&cfg, &mut |line| eprintln!("{line}"))?;
             println!("{}", serde_json::to_string(&report)?);

@@ -495,8 +495,11 @@ fn bench_versus_threads_times_both_simulations_in_blocks_to_the_same_bits() {
         baseline_isa: false,
         versus_threads: Some(1),
         block_steps: 7,
+        // Both simulations warm up alike, or they would end apart.
+        warmup_steps: 4,
     };
     let report = sandpile::bench::run(&cfg, &mut |_| {}).unwrap();
+    assert_eq!(report.warmup_steps, 4);
     let versus = report.versus.expect("a versus report");
     assert_eq!((versus.threads, versus.blocks, versus.block_steps), (1, 5, 7));
     assert!(versus.same_state, "the two simulations ended apart");
@@ -509,6 +512,36 @@ fn bench_versus_threads_times_both_simulations_in_blocks_to_the_same_bits() {
     let plain = sandpile::bench::BenchConfig { versus_threads: None, ..cfg };
     let line = serde_json::to_string(&sandpile::bench::run(&plain, &mut |_| {}).unwrap()).unwrap();
     assert!(!line.contains("versus"), "{line}");
+}
+
+#[test]
+fn bench_warms_up_before_the_timed_steps_but_not_without_any() {
+    // The stored state comes after the untimed first step, the warm-up and the timed steps;
+    // with no timed steps (the round-off comparison of two builds) after the first step only.
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = |steps: u64, state: &str| sandpile::bench::BenchConfig {
+        particles: 60,
+        steps,
+        threads: 2,
+        seed: 4,
+        cache_dir: None,
+        shuffle: None,
+        sort_every: None,
+        state_dir: Some(dir.path().join(state)),
+        checkpoint: None,
+        baseline_isa: false,
+        versus_threads: None,
+        block_steps: 250,
+        warmup_steps: 9,
+    };
+    let timed = sandpile::bench::run(&cfg(6, "timed"), &mut |_| {}).unwrap();
+    let (snap, _) = sandpile::store::read_state(&dir.path().join("timed")).unwrap();
+    assert_eq!((timed.warmup_steps, timed.steps), (9, 6));
+    assert!((snap.time / timed.dt - 16.0).abs() < 1e-6, "{} steps", snap.time / timed.dt);
+    let untimed = sandpile::bench::run(&cfg(0, "untimed"), &mut |_| {}).unwrap();
+    let (snap, _) = sandpile::store::read_state(&dir.path().join("untimed")).unwrap();
+    assert_eq!(untimed.warmup_steps, 0);
+    assert!((snap.time / untimed.dt - 1.0).abs() < 1e-6, "{} steps", snap.time / untimed.dt);
 }
 
 /// A small settled heap for the row-order tests.

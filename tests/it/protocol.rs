@@ -520,6 +520,7 @@ fn a_job_checkpoint_can_be_read_back_and_timed() {
         baseline_isa: false,
         versus_threads: None,
         block_steps: 250,
+        warmup_steps: 0,
     };
     let report = sandpile::bench::run(&cfg, &mut |_| {}).unwrap();
     assert_eq!(report.particles, movable);
