@@ -88,7 +88,7 @@ pub struct BenchConfig {
     /// Untimed steps after the first one and before the timed ones, on every simulation of
     /// the bench, so that the timing is of the steady state a job runs in: the run cuts of
     /// two or more threads settle within a few windows of 64 steps, and until then two
-    /// threads at N = 6500 ran 7 % slower (one thread 2 %). None with `steps` 0.
+    /// threads at N = 6500 ran 7 % slower (one thread about the same). None with `steps` 0.
     pub warmup_steps: u64,
 }
 
