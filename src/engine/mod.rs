@@ -390,7 +390,8 @@ fn owned_rows(
 /// slowed down within a step (the cuts themselves follow the time over many steps). On two
 /// threads 10 % of the pairs; their rows are shared (gathered by the corrector), which costs
 /// 0.2 % more instructions per step than 3 % did, and a host that slows one virtual CPU for
-/// 10–40 µs at a time needs the width (paired on such a host, 1.03–1.05 against 3 %).
+/// 10–40 µs at a time needs the width (paired on such a host, 1.03–1.05 against 3 %; on a
+/// calm host the same as 3 %).
 const CONTESTED_SHARE: f64 = 0.2;
 
 /// Pairs per claim in a contested part: about 2 µs of work.
