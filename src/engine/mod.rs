@@ -1414,6 +1414,37 @@ struct CorrectRun<'a> {
     inputs: &'a CorrectInputs<'a>,
 }
 
+impl CorrectInputs<'_> {
+    /// Row k's acceleration (ẍ, ÿ, φ̈) under `force` (its summed loads), gravity and drag;
+    /// zero for a fixed row.
+    #[inline(always)]
+    fn acceleration(&self, k: usize, force: Coords) -> Coords {
+        if self.fixed[k] {
+            return [0.0; 3];
+        }
+        let v = self.velocity[k];
+        [
+            force[0] * self.inv_mass[k] - self.drag * v[0],
+            force[1] * self.inv_mass[k] - self.gravity - self.drag * v[1],
+            force[2] * self.inv_inertia[k] - self.drag * v[2],
+        ]
+    }
+
+    /// Whether row `k` is one of `shared_rows`, and where (before `end`) that changes.
+    #[inline(always)]
+    fn segment(&self, k: usize, end: usize) -> (bool, usize) {
+        for r in self.shared_rows {
+            if r.contains(&k) {
+                return (true, r.end.min(end));
+            }
+            if r.start > k {
+                return (false, r.start.min(end));
+            }
+        }
+        (false, end)
+    }
+}
+
 impl Kernel for CorrectRun<'_> {
     type Output = ();
 
@@ -1424,23 +1455,22 @@ impl Kernel for CorrectRun<'_> {
         let mut accel = [[0.0; 3]; GEAR_BLOCK];
         for b0 in (0..len).step_by(GEAR_BLOCK) {
             let b1 = (b0 + GEAR_BLOCK).min(len);
-            for (dk, a) in (b0..b1).zip(&mut accel) {
-                let k = k0 + dk;
-                if c.fixed[k] {
-                    *a = [0.0; 3];
-                    continue;
-                }
-                let force = if c.shared_rows.iter().any(|r| r.contains(&k)) {
-                    load_on(k, c.ends_start, c.ends, c.end_load)
+            // The block's rows in segments that take their loads from one place: the rows'
+            // sums, or the gather over the ends of the shared rows.
+            let (mut k, end) = (k0 + b0, k0 + b1);
+            while k < end {
+                let (shared, stop) = c.segment(k, end);
+                let slots = &mut accel[k - k0 - b0..stop - k0 - b0];
+                if shared {
+                    for (a, k) in slots.iter_mut().zip(k..stop) {
+                        *a = c.acceleration(k, load_on(k, c.ends_start, c.ends, c.end_load));
+                    }
                 } else {
-                    c.row_load[k]
-                };
-                let v = c.velocity[k];
-                *a = [
-                    force[0] * c.inv_mass[k] - c.drag * v[0],
-                    force[1] * c.inv_mass[k] - c.gravity - c.drag * v[1],
-                    force[2] * c.inv_inertia[k] - c.drag * v[2],
-                ];
+                    for (a, k) in slots.iter_mut().zip(k..stop) {
+                        *a = c.acceleration(k, c.row_load[k]);
+                    }
+                }
+                k = stop;
             }
             let accel = accel[..b1 - b0].as_flattened();
             gear::correct_flat(flat_rows(&mut rows, b0, b1), accel, c.half_dt2);
