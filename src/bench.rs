@@ -83,7 +83,12 @@ pub struct BenchConfig {
     /// alternating blocks of `block_steps` steps, so that the host's drift (a virtual CPU
     /// slowed for seconds) hits both alike: a paired speed-up within one process.
     pub versus_threads: Option<usize>,
-    /// Steps per block with `versus_threads` (otherwise unused).
+    /// Also time the same simulation advanced one [`Simulation::step`] at a time (its
+    /// predictor a pass of its own) in blocks alternating with the bench's own
+    /// [`Simulation::steps`] (each corrector predicting the next step): what that saves, paired
+    /// within one process. Not with `versus_threads`.
+    pub versus_single_steps: bool,
+    /// Steps per block with `versus_threads` or `versus_single_steps` (otherwise unused).
     pub block_steps: u64,
     /// Untimed steps after the first one and before the timed ones, on every simulation of
     /// the bench, so that the timing is of the steady state a job runs in: the run cuts of
@@ -128,6 +133,10 @@ pub struct BenchReport {
     /// With `--versus-threads`: the second simulation's rate and the paired speed-up.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub versus: Option<VersusReport>,
+    /// With `--versus-single-steps`: the rate of single steps and the paired speed-up of the
+    /// bench's batched steps over them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub single_steps: Option<SingleStepsReport>,
     /// Untimed steps taken before the timed ones (after the first untimed step).
     #[serde(default)]
     pub warmup_steps: u64,
@@ -151,6 +160,19 @@ pub struct VersusReport {
     /// Whether both simulations ended with the same bits (positions, orientations and their
     /// derivatives): they must, whatever their thread counts.
     pub same_state: bool,
+}
+
+/// [`BenchReport::single_steps`].
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SingleStepsReport {
+    pub particle_steps_per_second: f64,
+    /// Wall time of the single steps over that of the batched ones, whole and per block.
+    pub speedup: f64,
+    pub speedup_median: f64,
+    pub speedup_min: f64,
+    pub speedup_max: f64,
+    pub blocks: usize,
+    pub block_steps: u64,
 }
 
 /// [`BenchReport::parallel`].
@@ -273,7 +295,7 @@ fn time_state(
         // One step outside the timing builds the neighbour list; the warm-up settles the
         // run cuts.
         sim.step()?;
-        sim.with_pool(|sim| (0..warmup).try_for_each(|_| sim.step()))?;
+        sim.steps(warmup, |_| None)?;
         sim.times = StageTimes::default();
         sim.parallel = Default::default();
         Ok(sim)
@@ -294,18 +316,48 @@ fn time_state(
     ));
     // Wall seconds and touching pairs seen over `steps` steps.
     let timed = |sim: &mut Simulation, steps: u64| -> Result<(f64, u64), EngineError> {
-        let start = Instant::now();
-        let seen = sim.with_pool(|sim| {
-            let mut seen = 0u64;
-            for _ in 0..steps {
-                sim.step()?;
-                seen += sim.touching_pairs() as u64;
-            }
-            Ok::<_, EngineError>(seen)
-        })?;
-        Ok((start.elapsed().as_secs_f64(), seen))
+        let (start, before) = (Instant::now(), sim.touching_pair_steps());
+        sim.steps(steps, |_| None)?;
+        Ok((start.elapsed().as_secs_f64(), sim.touching_pair_steps() - before))
     };
+    let single = |sim: &mut Simulation, steps: u64| -> Result<f64, EngineError> {
+        let start = Instant::now();
+        sim.with_pool(|sim| (0..steps).try_for_each(|_| sim.step()))?;
+        Ok(start.elapsed().as_secs_f64())
+    };
+    let mut single_steps = None;
     let (seconds, contacts_seen, versus) = match other.as_mut() {
+        None if cfg.versus_single_steps => {
+            let block = cfg.block_steps.max(1);
+            let (mut seconds, mut seen, mut blocks) = (0.0, 0, Vec::new());
+            let mut left = cfg.steps;
+            while left > 0 {
+                let k = left.min(block);
+                let (batched, one_by_one) = if blocks.len() % 2 == 0 {
+                    let batched = timed(&mut sim, k)?;
+                    (batched, single(&mut sim, k)?)
+                } else {
+                    let one_by_one = single(&mut sim, k)?;
+                    (timed(&mut sim, k)?, one_by_one)
+                };
+                seconds += batched.0;
+                seen += batched.1;
+                blocks.push((batched.0, one_by_one));
+                left -= k;
+            }
+            let (speedup, speedup_median, speedup_min, speedup_max) = paired(&blocks);
+            let movable = sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
+            single_steps = Some(SingleStepsReport {
+                particle_steps_per_second: movable as f64 * cfg.steps as f64 / (seconds * speedup),
+                speedup,
+                speedup_median,
+                speedup_min,
+                speedup_max,
+                blocks: blocks.len(),
+                block_steps: block,
+            });
+            (seconds, seen, None)
+        }
         None => {
             let (seconds, seen) = timed(&mut sim, cfg.steps)?;
             (seconds, seen, None)
@@ -368,8 +420,25 @@ fn time_state(
         parallel: (cfg.threads > 1)
             .then(|| ParallelEfficiency::new(&sim.parallel, &sim.times, cfg.threads)),
         versus,
+        single_steps,
         warmup_steps: warmup,
     })
+}
+
+/// Per-block wall seconds `(main, other)`: other over main for all blocks together, and the
+/// median, smallest and largest per block.
+fn paired(blocks: &[(f64, f64)]) -> (f64, f64, f64, f64) {
+    let (main, other): (f64, f64) =
+        blocks.iter().fold((0.0, 0.0), |(a, b), &(m, v)| (a + m, b + v));
+    let mut ratios: Vec<f64> = blocks.iter().map(|&(m, v)| v / m).collect();
+    ratios.sort_by(f64::total_cmp);
+    let median = match ratios.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => ratios[n / 2],
+        n => 0.5 * (ratios[n / 2 - 1] + ratios[n / 2]),
+    };
+    let (min, max) = (ratios.first().copied(), ratios.last().copied());
+    (other / main, median, min.unwrap_or(f64::NAN), max.unwrap_or(f64::NAN))
 }
 
 /// The versus simulation's figures from the per-block wall seconds `(main, versus)`.
@@ -382,15 +451,8 @@ fn versus_report(
     steps: u64,
 ) -> VersusReport {
     let movable = other.state_view().particles.fixed.iter().filter(|f| !**f).count();
-    let (main, versus): (f64, f64) =
-        blocks.iter().fold((0.0, 0.0), |(a, b), &(m, v)| (a + m, b + v));
-    let mut ratios: Vec<f64> = blocks.iter().map(|&(m, v)| v / m).collect();
-    ratios.sort_by(f64::total_cmp);
-    let median = match ratios.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => ratios[n / 2],
-        n => 0.5 * (ratios[n / 2 - 1] + ratios[n / 2]),
-    };
+    let versus: f64 = blocks.iter().map(|&(_, v)| v).sum();
+    let (speedup, speedup_median, speedup_min, speedup_max) = paired(blocks);
     let (a, b) = (sim.particles_in_id_order(), other.particles_in_id_order());
     let bits = |g: &[[f64; 3]]| g.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>();
     let same_state =
@@ -398,10 +460,10 @@ fn versus_report(
     VersusReport {
         threads,
         particle_steps_per_second: movable as f64 * steps as f64 / versus,
-        speedup: versus / main,
-        speedup_median: median,
-        speedup_min: ratios.first().copied().unwrap_or(f64::NAN),
-        speedup_max: ratios.last().copied().unwrap_or(f64::NAN),
+        speedup,
+        speedup_median,
+        speedup_min,
+        speedup_max,
         blocks: blocks.len(),
         block_steps,
         same_state,

@@ -198,7 +198,13 @@ enum Command {
         /// `versus` gives its rate and the speed-up of --threads over it, whole and per block.
         #[arg(long, value_name = "THREADS", value_parser = clap::value_parser!(u64).range(1..))]
         versus_threads: Option<u64>,
-        /// Steps per block with --versus-threads.
+        /// Also time the same simulation advanced one step at a time (the predictor in a pass
+        /// of its own, as before 2026-12-22), in blocks of --block-steps alternating with the
+        /// bench's batched steps; the JSON line's `single_steps` gives that rate and the
+        /// speed-up of the batched steps over it.
+        #[arg(long, conflicts_with = "versus_threads")]
+        versus_single_steps: bool,
+        /// Steps per block with --versus-threads or --versus-single-steps.
         #[arg(long, default_value_t = 250, value_parser = clap::value_parser!(u64).range(1..))]
         block_steps: u64,
         /// Untimed steps before the timed ones (after the first untimed step), on every
@@ -370,6 +376,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
             checkpoint,
             baseline_isa,
             versus_threads,
+            versus_single_steps,
             block_steps,
             warmup_steps,
         } => {
@@ -394,6 +401,7 @@ fn run(cli: Cli) -> anyhow::Result<u8> {
                 checkpoint,
                 baseline_isa,
                 versus_threads: versus_threads.map(|t| t as usize),
+                versus_single_steps,
                 block_steps,
                 warmup_steps,
             };

@@ -85,10 +85,13 @@ pub enum EngineError {
 /// Wall time spent in each stage of the step (not part of the physics).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct StageTimes {
+    /// The predictor's own passes: inside [`Simulation::steps`] every step but the first of a
+    /// call is predicted in the corrector's pass of the step before, and counted in `correct`.
     pub predict: Duration,
     pub broad_phase: Duration,
     pub narrow_phase: Duration,
-    /// Force gathering and the Gear corrector (one pass over the particles).
+    /// Force gathering and the Gear corrector (one pass over the particles; inside
+    /// [`Simulation::steps`] also the next step's predictor).
     pub correct: Duration,
 }
 
@@ -231,6 +234,12 @@ pub struct Simulation {
     pair_split: RunSplit,
     /// True while `scratch.memory` is authoritative (not yet written to `state.contacts`).
     memory_live: bool,
+    /// Inside [`Simulation::steps`] only: the Gear rows already hold the next step's
+    /// prediction (made by the last corrector in the same pass), and whether it makes the
+    /// neighbour list stale.
+    predicted: Option<bool>,
+    /// Touching pairs summed over the steps so far (see [`Simulation::touching_pair_steps`]).
+    touching_pair_steps: u64,
     /// Steps between spatial sorts of the rows (see [`Simulation::set_row_sort`]); `None`
     /// keeps the rows in id order.
     row_sort_every: Option<u64>,
@@ -552,6 +561,8 @@ impl Simulation {
             team,
             pair_split: RunSplit::even(threads.max(1)),
             memory_live: false,
+            predicted: None,
+            touching_pair_steps: 0,
             row_sort_every: None,
             rows_in_id_order,
             isa: Isa::detect(),
@@ -786,17 +797,55 @@ impl Simulation {
 
     /// Advances the simulation by one time step.
     pub fn step(&mut self) -> Result<(), EngineError> {
-        self.with_pool(Self::step_stages)
+        self.with_pool(|sim| sim.step_stages(false))
     }
 
-    fn step_stages(&mut self) -> Result<(), EngineError> {
+    /// Advances the simulation by `count` time steps, setting the gravity to `before(k)`
+    /// (m/s², `None` keeps it) ahead of the k-th of them (from 0). The same bits as `count`
+    /// calls of [`Simulation::step`], in less time: nothing reads the state between these steps,
+    /// so each corrector also predicts the next step, row block by row block, and the rows
+    /// pass through the cache once per step instead of twice. An error ends the steps where
+    /// `step` would have.
+    pub fn steps(
+        &mut self,
+        count: u64,
+        mut before: impl FnMut(u64) -> Option<f64> + Send,
+    ) -> Result<(), EngineError> {
+        self.with_pool(|sim| {
+            let done = (0..count).try_for_each(|k| {
+                if let Some(g) = before(k) {
+                    sim.set_gravity(g);
+                }
+                sim.step_stages(k + 1 < count)
+            });
+            sim.predicted = None;
+            done
+        })
+    }
+
+    /// Touching pairs summed over every step so far (a bench divides the difference over its
+    /// timed steps by their count).
+    pub fn touching_pair_steps(&self) -> u64 {
+        self.touching_pair_steps
+    }
+
+    /// One step; with `predict_next` its corrector also predicts the next step (unless the
+    /// rows are sorted before it), which must then follow with no change to the state between.
+    fn step_stages(&mut self, predict_next: bool) -> Result<(), EngineError> {
         let dt = self.params.integrator.dt;
         debug_assert_eq!(dt, self.state.gear_dt);
         let clock = Instant::now();
-        if self.row_sort_every.is_some_and(|k| self.state.steps % k == 0) {
+        let sorts = |steps: u64| self.row_sort_every.is_some_and(|k| steps % k == 0);
+        let (sort_now, sort_next) = (sorts(self.state.steps), sorts(self.state.steps + 1));
+        let predicted = self.predicted.take();
+        if sort_now {
+            assert!(predicted.is_none(), "the rows of a sorting step are predicted after it");
             self.sort_rows();
         }
-        let stale = self.predict();
+        let stale = match predicted {
+            Some(stale) => stale,
+            None => self.predict(),
+        };
         if cfg!(any(test, debug_assertions)) {
             let full = self.scratch.list.needs_rebuild(&self.state.particles.gear[0]);
             assert_eq!(stale, full, "the predictor's displacement check disagrees");
@@ -810,7 +859,8 @@ impl Simulation {
         let contained = self.evaluate_pairs();
         let after_narrow = Instant::now();
         self.check_contained(contained)?;
-        self.correct();
+        self.touching_pair_steps += self.scratch.touching as u64;
+        self.predicted = self.correct(predict_next && !sort_next);
         self.state.steps += 1;
         self.state.time = self.state.steps as f64 * dt;
         let end = Instant::now();
@@ -826,24 +876,14 @@ impl Simulation {
     /// vertices (one pass, so each row is still in cache); returns whether the neighbour list
     /// must be rebuilt ([`NeighbourList::needs_rebuild`] of the predicted positions).
     fn predict(&mut self) -> bool {
+        self.prepare_predict();
         let n = self.state.particles.len();
         let cuts = self.row_cuts(n);
         let inv_dt = 1.0 / self.state.gear_dt;
         let p = &mut self.state.particles;
         let s = &mut self.scratch;
-        if !s.padded_valid {
-            s.world_stride = most_corners(&p.vertex_offsets);
-        }
         let stride = s.world_stride;
-        s.world.resize(stride * n, Vec2::zeros());
-        let world_at = s.world.as_ptr() as usize;
-        if !s.padded_valid || s.padded_for != world_at {
-            let (offsets, local) = (&p.vertex_offsets[..], &p.local_vertices[..]);
-            s.padded_shift = pad_vertices(offsets, local, stride, world_at, &mut s.padded_local);
-            (s.padded_for, s.padded_valid) = (world_at, true);
-        }
         let padded = &s.padded_local[s.padded_shift..];
-        s.velocity.resize(n, [0.0; 3]);
         // Cut the vertex and velocity arrays where the Gear runs start; each particle writes
         // only its own rows, so any split gives the same bits.
         let pieces: Vec<_> = gear_runs(&mut p.gear, &cuts)
@@ -860,13 +900,34 @@ impl Simulation {
         let moved = AtomicBool::new(check.is_none());
         let isa = self.isa;
         let seconds = for_each_run(self.team.as_deref(), pieces, |(k0, rows, world, velocity)| {
-            let run = PredictRun { k0, rows, world, velocity, padded, stride, inv_dt, check };
+            let out = PredictOut { world, velocity, padded, stride, inv_dt, check };
+            let run = PredictRun { k0, rows, out };
             if isa.run(run) {
                 moved.store(true, Ordering::Relaxed);
             }
         });
         self.parallel.predict.add(&seconds);
         moved.into_inner()
+    }
+
+    /// Sizes the arrays the predictor writes (world vertices, velocities) for the rows, and
+    /// lays out the body-frame vertices it reads if the rows or the world array changed.
+    fn prepare_predict(&mut self) {
+        let p = &self.state.particles;
+        let n = p.len();
+        let s = &mut self.scratch;
+        if !s.padded_valid {
+            s.world_stride = most_corners(&p.vertex_offsets);
+        }
+        let stride = s.world_stride;
+        s.world.resize(stride * n, Vec2::zeros());
+        let world_at = s.world.as_ptr() as usize;
+        if !s.padded_valid || s.padded_for != world_at {
+            let (offsets, local) = (&p.vertex_offsets[..], &p.local_vertices[..]);
+            s.padded_shift = pad_vertices(offsets, local, stride, world_at, &mut s.padded_local);
+            (s.padded_for, s.padded_valid) = (world_at, true);
+        }
+        s.velocity.resize(n, [0.0; 3]);
     }
 
     /// The predictor's and corrector's cuts of `n` rows: `Scratch::row_cuts` while they are
@@ -1122,29 +1183,33 @@ impl Simulation {
         })
     }
 
-    /// Gathers each movable particle's force and torque and applies the Gear corrector.
-    fn correct(&mut self) {
-        let cuts = self.row_cuts(self.state.particles.len());
+    /// Gathers each movable particle's force and torque and applies the Gear corrector. With
+    /// `predict_next`, predicts the next step in the same pass (as [`Simulation::predict`]
+    /// would, the same bits) and returns whether that makes the neighbour list stale.
+    fn correct(&mut self, predict_next: bool) -> Option<bool> {
+        if predict_next {
+            self.prepare_predict();
+        }
+        let n = self.state.particles.len();
+        let cuts = self.row_cuts(n);
         let dt = self.state.gear_dt;
-        let half_dt2 = 0.5 * dt * dt;
+        let (half_dt2, inv_dt) = (0.5 * dt * dt, 1.0 / dt);
         let g = self.state.gravity;
         let drag = self.params.drag_rate;
         let p = &mut self.state.particles;
-        let s = &self.scratch;
+        let s = &mut self.scratch;
         let (end_load, ends_start, ends) = (&s.end_load[..], &s.ends_start[..], &s.ends[..]);
-        let velocity = &s.velocity;
         let (inv_mass, inv_inertia, fixed) = (&p.inv_mass, &p.inv_inertia, &p.fixed);
-        let pieces = gear_runs(&mut p.gear, &cuts);
         // Elementwise per particle: any split gives the same bits.
         // A fixed particle gets zero acceleration: with its zero derivatives it keeps its bits.
         let isa = self.isa;
-        let inputs = CorrectInputs {
+        let mut inputs = CorrectInputs {
             row_load: &s.row_load,
             shared_rows: &s.shared_rows,
             end_load,
             ends_start,
             ends,
-            velocity,
+            velocity: &[],
             inv_mass,
             inv_inertia,
             fixed,
@@ -1152,10 +1217,32 @@ impl Simulation {
             gravity: g,
             half_dt2,
         };
-        let seconds = for_each_run(self.team.as_deref(), pieces, |(k0, rows)| {
-            isa.run(CorrectRun { k0, rows, inputs: &inputs })
+        if !predict_next {
+            inputs.velocity = &s.velocity;
+            let pieces = gear_runs(&mut p.gear, &cuts);
+            let seconds = for_each_run(self.team.as_deref(), pieces, |(k0, rows)| {
+                isa.run(CorrectRun { k0, rows, inputs: &inputs })
+            });
+            self.parallel.correct.add(&seconds);
+            return None;
+        }
+        let (stride, padded) = (s.world_stride, &s.padded_local[s.padded_shift..]);
+        let check = s.list.displacement_check(n);
+        let pieces: Vec<_> = gear_runs(&mut p.gear, &cuts)
+            .into_iter()
+            .zip(split_at_cuts(&mut s.world, &cuts, stride))
+            .zip(split_at_cuts(&mut s.velocity, &cuts, 1))
+            .map(|(((k0, rows), world), velocity)| (k0, rows, world, velocity))
+            .collect();
+        let moved = AtomicBool::new(check.is_none());
+        let seconds = for_each_run(self.team.as_deref(), pieces, |(k0, rows, world, velocity)| {
+            let out = PredictOut { world, velocity, padded, stride, inv_dt, check };
+            if isa.run(CorrectPredictRun { k0, rows, inputs: &inputs, out }) {
+                moved.store(true, Ordering::Relaxed);
+            }
         });
         self.parallel.correct.add(&seconds);
+        Some(moved.into_inner())
     }
 
     /// Kinetic energy (translation and rotation) of the particle in row `k`, J/m.
@@ -1328,6 +1415,12 @@ impl Simulation {
 struct PredictRun<'a> {
     k0: usize,
     rows: [&'a mut [Coords]; GEAR_ORDER],
+    out: PredictOut<'a>,
+}
+
+/// What the predictor writes for a run's rows besides their Gear rows, and what it reads for
+/// that.
+struct PredictOut<'a> {
     world: &'a mut [Vec2],
     velocity: &'a mut [Coords],
     /// Body-frame vertices of all rows, `stride` slots per row (see `Scratch::world`).
@@ -1340,48 +1433,66 @@ struct PredictRun<'a> {
     check: Option<(&'a [[f64; 2]], f64)>,
 }
 
+impl PredictOut<'_> {
+    /// Predicts the run's rows `b0..b1` (of its rows from `k0`), their velocities and world
+    /// vertices; returns whether one moved far enough to make the neighbour list stale.
+    #[inline(always)]
+    fn block(
+        &mut self,
+        rows: &mut [&mut [Coords]; GEAR_ORDER],
+        k0: usize,
+        b0: usize,
+        b1: usize,
+    ) -> bool {
+        let PredictOut { world, velocity, padded, stride, inv_dt, check } = self;
+        let (stride, inv_dt) = (*stride, *inv_dt);
+        gear::predict_flat(flat_rows(rows, b0, b1));
+        // The block's angles turned into sines and cosines in one loop (it vectorises).
+        let (mut angle, mut sines, mut cosines) =
+            ([0.0; GEAR_BLOCK], [0.0; GEAR_BLOCK], [0.0; GEAR_BLOCK]);
+        for (a, q) in angle.iter_mut().zip(&rows[0][b0..b1]) {
+            *a = q[2];
+        }
+        let m = b1 - b0;
+        crate::math::sin_cos_fast_many(&angle[..m], &mut sines[..m], &mut cosines[..m]);
+        for dk in b0..b1 {
+            let k = k0 + dk;
+            let (q, v) = (rows[0][dk], rows[1][dk]);
+            velocity[dk] = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
+            let (sin, cos) = (sines[dk - b0], cosines[dk - b0]);
+            // The paper's polygons have up to eight corners: a loop of known length then.
+            if stride == 8 {
+                let corners = &padded[k * 8..k * 8 + 8];
+                place_corners(&mut world[dk * 8..dk * 8 + 8], corners, q, sin, cos);
+            } else {
+                let corners = &padded[k * stride..(k + 1) * stride];
+                let slots = &mut world[dk * stride..(dk + 1) * stride];
+                place_corners(slots, corners, q, sin, cos);
+            }
+        }
+        let mut moved = false;
+        if let Some((reference, limit)) = *check {
+            let positions = &rows[0][b0..b1];
+            let reference = &reference[k0 + b0..k0 + b1];
+            for (q, r) in positions.iter().zip(reference) {
+                moved |= broad_phase::moved_beyond(q, r, limit);
+            }
+        }
+        moved
+    }
+}
+
 impl Kernel for PredictRun<'_> {
     /// Whether a row moved far enough to make the neighbour list stale.
     type Output = bool;
 
     #[inline(always)]
     fn run(self) -> bool {
-        let PredictRun { k0, mut rows, world, velocity, padded, stride, inv_dt, check } = self;
+        let PredictRun { k0, mut rows, mut out } = self;
         let mut moved = false;
         let len = rows[0].len();
         for b0 in (0..len).step_by(GEAR_BLOCK) {
-            let b1 = (b0 + GEAR_BLOCK).min(len);
-            gear::predict_flat(flat_rows(&mut rows, b0, b1));
-            // The block's angles turned into sines and cosines in one loop (it vectorises).
-            let (mut angle, mut sines, mut cosines) =
-                ([0.0; GEAR_BLOCK], [0.0; GEAR_BLOCK], [0.0; GEAR_BLOCK]);
-            for (a, q) in angle.iter_mut().zip(&rows[0][b0..b1]) {
-                *a = q[2];
-            }
-            let m = b1 - b0;
-            crate::math::sin_cos_fast_many(&angle[..m], &mut sines[..m], &mut cosines[..m]);
-            for dk in b0..b1 {
-                let k = k0 + dk;
-                let (q, v) = (rows[0][dk], rows[1][dk]);
-                velocity[dk] = [v[0] * inv_dt, v[1] * inv_dt, v[2] * inv_dt];
-                let (sin, cos) = (sines[dk - b0], cosines[dk - b0]);
-                // The paper's polygons have up to eight corners: a loop of known length then.
-                if stride == 8 {
-                    let corners = &padded[k * 8..k * 8 + 8];
-                    place_corners(&mut world[dk * 8..dk * 8 + 8], corners, q, sin, cos);
-                } else {
-                    let corners = &padded[k * stride..(k + 1) * stride];
-                    let slots = &mut world[dk * stride..(dk + 1) * stride];
-                    place_corners(slots, corners, q, sin, cos);
-                }
-            }
-            if let Some((reference, limit)) = check {
-                let positions = &rows[0][b0..b1];
-                let reference = &reference[k0 + b0..k0 + b1];
-                for (q, r) in positions.iter().zip(reference) {
-                    moved |= broad_phase::moved_beyond(q, r, limit);
-                }
-            }
+            moved |= out.block(&mut rows, k0, b0, (b0 + GEAR_BLOCK).min(len));
         }
         moved
     }
@@ -1415,14 +1526,13 @@ struct CorrectRun<'a> {
 }
 
 impl CorrectInputs<'_> {
-    /// Row k's acceleration (ẍ, ÿ, φ̈) under `force` (its summed loads), gravity and drag;
-    /// zero for a fixed row.
+    /// Row k's acceleration (ẍ, ÿ, φ̈) under `force` (its summed loads), gravity and drag
+    /// at its predicted velocity `v`; zero for a fixed row.
     #[inline(always)]
-    fn acceleration(&self, k: usize, force: Coords) -> Coords {
+    fn acceleration(&self, k: usize, force: Coords, v: Coords) -> Coords {
         if self.fixed[k] {
             return [0.0; 3];
         }
-        let v = self.velocity[k];
         [
             force[0] * self.inv_mass[k] - self.drag * v[0],
             force[1] * self.inv_mass[k] - self.gravity - self.drag * v[1],
@@ -1445,6 +1555,40 @@ impl CorrectInputs<'_> {
     }
 }
 
+impl CorrectInputs<'_> {
+    /// The accelerations of a run's rows `b0..b1` (of its rows from `k0`, with predicted
+    /// velocities `velocity`) into `accel[..b1 - b0]`.
+    #[inline(always)]
+    fn accelerations(
+        &self,
+        k0: usize,
+        b0: usize,
+        b1: usize,
+        velocity: &[Coords],
+        accel: &mut [Coords],
+    ) {
+        // The block's rows in segments that take their loads from one place: the rows' sums,
+        // or the gather over the ends of the shared rows.
+        let (mut k, end) = (k0 + b0, k0 + b1);
+        while k < end {
+            let (shared, stop) = self.segment(k, end);
+            let slots = &mut accel[k - k0 - b0..stop - k0 - b0];
+            let v = &velocity[k - k0..stop - k0];
+            if shared {
+                for ((a, k), &v) in slots.iter_mut().zip(k..stop).zip(v) {
+                    let force = load_on(k, self.ends_start, self.ends, self.end_load);
+                    *a = self.acceleration(k, force, v);
+                }
+            } else {
+                for ((a, k), &v) in slots.iter_mut().zip(k..stop).zip(v) {
+                    *a = self.acceleration(k, self.row_load[k], v);
+                }
+            }
+            k = stop;
+        }
+    }
+}
+
 impl Kernel for CorrectRun<'_> {
     type Output = ();
 
@@ -1452,29 +1596,47 @@ impl Kernel for CorrectRun<'_> {
     fn run(self) {
         let CorrectRun { k0, mut rows, inputs: c } = self;
         let len = rows[0].len();
+        let velocity = &c.velocity[k0..k0 + len];
         let mut accel = [[0.0; 3]; GEAR_BLOCK];
         for b0 in (0..len).step_by(GEAR_BLOCK) {
             let b1 = (b0 + GEAR_BLOCK).min(len);
-            // The block's rows in segments that take their loads from one place: the rows'
-            // sums, or the gather over the ends of the shared rows.
-            let (mut k, end) = (k0 + b0, k0 + b1);
-            while k < end {
-                let (shared, stop) = c.segment(k, end);
-                let slots = &mut accel[k - k0 - b0..stop - k0 - b0];
-                if shared {
-                    for (a, k) in slots.iter_mut().zip(k..stop) {
-                        *a = c.acceleration(k, load_on(k, c.ends_start, c.ends, c.end_load));
-                    }
-                } else {
-                    for (a, k) in slots.iter_mut().zip(k..stop) {
-                        *a = c.acceleration(k, c.row_load[k]);
-                    }
-                }
-                k = stop;
-            }
+            c.accelerations(k0, b0, b1, velocity, &mut accel);
             let accel = accel[..b1 - b0].as_flattened();
             gear::correct_flat(flat_rows(&mut rows, b0, b1), accel, c.half_dt2);
         }
+    }
+}
+
+/// One thread's run of the corrector followed, block by block of rows, by the next step's
+/// predictor (inside [`Simulation::steps`]): each block's rows are read and written once for
+/// both, while they are in the first-level cache.
+struct CorrectPredictRun<'a> {
+    k0: usize,
+    rows: [&'a mut [Coords]; GEAR_ORDER],
+    inputs: &'a CorrectInputs<'a>,
+    /// The next prediction's outputs; its velocities are this correction's inputs until a
+    /// block is corrected.
+    out: PredictOut<'a>,
+}
+
+impl Kernel for CorrectPredictRun<'_> {
+    /// Whether a row moved far enough to make the neighbour list stale for the next step.
+    type Output = bool;
+
+    #[inline(always)]
+    fn run(self) -> bool {
+        let CorrectPredictRun { k0, mut rows, inputs: c, mut out } = self;
+        let len = rows[0].len();
+        let mut accel = [[0.0; 3]; GEAR_BLOCK];
+        let mut moved = false;
+        for b0 in (0..len).step_by(GEAR_BLOCK) {
+            let b1 = (b0 + GEAR_BLOCK).min(len);
+            c.accelerations(k0, b0, b1, out.velocity, &mut accel);
+            let block = accel[..b1 - b0].as_flattened();
+            gear::correct_flat(flat_rows(&mut rows, b0, b1), block, c.half_dt2);
+            moved |= out.block(&mut rows, k0, b0, b1);
+        }
+        moved
     }
 }
 

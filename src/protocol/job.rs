@@ -877,17 +877,15 @@ impl Runner<'_> {
             let movable = self.movable_now();
             let targets = &spec.relaxation.targets;
             let tally = &mut self.tally;
-            self.sim.with_pool(|sim| {
-                for k in step..step + quiet {
-                    if let Some((g0, g1, since)) = ramp.filter(|_| k > step) {
-                        sim.set_gravity(ramp_gravity(g0, g1, k - since, ramp_steps));
-                    }
-                    tally.step(phase, target, movable, || {
-                        target.map(|t| targets[t].name.clone()).unwrap_or_default()
-                    });
-                    sim.step()?;
-                }
-                Ok::<_, JobError>(())
+            // Nothing reads the state between these steps, so the simulation may predict each
+            // one in the corrector's pass of the one before (`Simulation::steps`).
+            self.sim.steps(quiet, |i| {
+                let k = step + i;
+                tally.step(phase, target, movable, || {
+                    target.map(|t| targets[t].name.clone()).unwrap_or_default()
+                });
+                let (g0, g1, since) = ramp.filter(|_| k > step)?;
+                Some(ramp_gravity(g0, g1, k - since, ramp_steps))
             })?;
         }
     }

@@ -494,6 +494,7 @@ fn bench_versus_threads_times_both_simulations_in_blocks_to_the_same_bits() {
         checkpoint: None,
         baseline_isa: false,
         versus_threads: Some(1),
+        versus_single_steps: false,
         block_steps: 7,
         // Both simulations warm up alike, or they would end apart.
         warmup_steps: 4,
@@ -531,6 +532,7 @@ fn bench_warms_up_before_the_timed_steps_but_not_without_any() {
         checkpoint: None,
         baseline_isa: false,
         versus_threads: None,
+        versus_single_steps: false,
         block_steps: 250,
         warmup_steps: 9,
     };
@@ -614,6 +616,88 @@ fn rows_in_spatial_order_give_the_same_bits_on_two_threads_and_after_a_resume() 
     assert_eq!(resumed.particles.id, one.particles.id);
     assert_eq!(bits(&resumed), bits(&one));
     assert_eq!(resumed.contacts, one.contacts);
+}
+
+#[test]
+fn batched_steps_give_the_bits_of_single_steps() {
+    // `Simulation::steps` predicts each step in the pass of the corrector before it. With the
+    // gravity changed before every step, the rows sorted every 40 steps (a sorting step is
+    // predicted after its sort) and the neighbour list made stale by the motion, it gives the
+    // bits of one `step` at a time: on one thread and two, in batches ending anywhere.
+    let mut heap = sandpile::bench::shuffled(small_heap(), 4);
+    // Lifted at 3 m/s: the list goes stale every 80 or so steps (half the 1 mm skin).
+    for k in 0..heap.particles.len() {
+        if !heap.particles.fixed[k] {
+            heap.particles.gear[1][k][1] = 3.0 * heap.gear_dt;
+        }
+    }
+    let gravity = |k: u64| 9.81 * (1.0 - 1e-3 * k as f64);
+    let start = |threads: usize, sort: Option<u64>| {
+        let params = EngineParams::default();
+        let dt = params.integrator.dt;
+        let mut sim = Simulation::new(heap.clone(), params, threads);
+        sim.set_dt(dt);
+        sim.set_row_sort(sort);
+        sim
+    };
+    let bits = |s: &SimState| -> Vec<u64> {
+        s.particles.gear.iter().flatten().flatten().map(|x| x.to_bits()).collect()
+    };
+    for sort in [None, Some(40)] {
+        let mut single = start(1, sort);
+        for k in 0..200 {
+            single.set_gravity(gravity(k));
+            single.step().unwrap();
+        }
+        let rebuilds = single.neighbour_rebuilds();
+        // The first step's, and those the motion made.
+        assert!(rebuilds >= 3, "{rebuilds} rebuilds");
+        let single = single.into_state();
+        assert_eq!(single.steps, heap.steps + 200);
+        for (threads, batches) in [(1, vec![200]), (2, vec![200]), (2, vec![13, 40, 1, 99, 47])] {
+            let mut sim = start(threads, sort);
+            let mut done = 0;
+            for count in batches {
+                sim.steps(count, |k| Some(gravity(done + k))).unwrap();
+                done += count;
+            }
+            assert_eq!(sim.neighbour_rebuilds(), rebuilds);
+            assert_eq!(sim.state_view().gravity, gravity(199));
+            let state = sim.into_state();
+            assert_eq!(state.steps, single.steps);
+            assert_eq!(bits(&state), bits(&single), "{threads} thread(s), sorted {sort:?}");
+            assert_eq!(state.contacts, single.contacts);
+        }
+    }
+}
+
+#[test]
+fn bench_versus_single_steps_times_batched_and_single_steps_in_blocks() {
+    let cfg = sandpile::bench::BenchConfig {
+        particles: 120,
+        steps: 30,
+        threads: 2,
+        seed: 5,
+        cache_dir: None,
+        shuffle: None,
+        sort_every: None,
+        state_dir: None,
+        checkpoint: None,
+        baseline_isa: false,
+        versus_threads: None,
+        versus_single_steps: true,
+        block_steps: 7,
+        warmup_steps: 4,
+    };
+    let report = sandpile::bench::run(&cfg, &mut |_| {}).unwrap();
+    let single = report.single_steps.expect("a single-steps report");
+    assert_eq!((single.blocks, single.block_steps), (5, 7));
+    assert!(single.speedup.is_finite() && single.speedup > 0.0);
+    assert!(single.speedup_min <= single.speedup_median);
+    assert!(single.speedup_median <= single.speedup_max);
+    let rates = single.particle_steps_per_second / report.particle_steps_per_second;
+    assert!((rates * single.speedup - 1.0).abs() < 1e-9, "rates and speed-up disagree");
+    assert!(report.versus.is_none());
 }
 
 /// The hot loops compiled for the processor's best instruction set (AVX2 on most x86-64) give

@@ -519,6 +519,7 @@ fn a_job_checkpoint_can_be_read_back_and_timed() {
         checkpoint: Some(dir.path().to_owned()),
         baseline_isa: false,
         versus_threads: None,
+        versus_single_steps: false,
         block_steps: 250,
         warmup_steps: 0,
     };
