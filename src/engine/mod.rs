@@ -267,6 +267,25 @@ fn gear_runs<'a>(
         .collect()
 }
 
+/// The Gear arrays, the world vertices (`stride` slots per row) and the velocities cut at
+/// `cuts`: (first row, six Gear slices, world slots, velocities) per run of the predictor.
+/// Each row writes only its own slots, so any cuts give the same bits.
+#[allow(clippy::type_complexity)]
+fn predict_runs<'a>(
+    gear: &'a mut [Vec<Coords>; GEAR_ORDER],
+    world: &'a mut [Vec2],
+    velocity: &'a mut [Coords],
+    cuts: &[usize],
+    stride: usize,
+) -> Vec<(usize, [&'a mut [Coords]; GEAR_ORDER], &'a mut [Vec2], &'a mut [Coords])> {
+    gear_runs(gear, cuts)
+        .into_iter()
+        .zip(split_at_cuts(world, cuts, stride))
+        .zip(split_at_cuts(velocity, cuts, 1))
+        .map(|(((k0, rows), w), v)| (k0, rows, w, v))
+        .collect()
+}
+
 /// Rows per block of the Gear loops: a block's six derivative arrays (and its accelerations)
 /// stay in the first-level cache between the Gear pass and the per-particle pass.
 const GEAR_BLOCK: usize = 64;
@@ -884,14 +903,7 @@ impl Simulation {
         let s = &mut self.scratch;
         let stride = s.world_stride;
         let padded = &s.padded_local[s.padded_shift..];
-        // Cut the vertex and velocity arrays where the Gear runs start; each particle writes
-        // only its own rows, so any split gives the same bits.
-        let pieces: Vec<_> = gear_runs(&mut p.gear, &cuts)
-            .into_iter()
-            .zip(split_at_cuts(&mut s.world, &cuts, stride))
-            .zip(split_at_cuts(&mut s.velocity, &cuts, 1))
-            .map(|(((k0, rows), w), v)| (k0, rows, w, v))
-            .collect();
+        let pieces = predict_runs(&mut p.gear, &mut s.world, &mut s.velocity, &cuts, stride);
         // A fixed particle is predicted too: its derivatives are zero, so it keeps its bits.
         // Each run also checks its rows' displacements for the broad phase, so that no serial
         // pass over the particles separates this stage from the narrow phase (on two threads
@@ -1228,12 +1240,7 @@ impl Simulation {
         }
         let (stride, padded) = (s.world_stride, &s.padded_local[s.padded_shift..]);
         let check = s.list.displacement_check(n);
-        let pieces: Vec<_> = gear_runs(&mut p.gear, &cuts)
-            .into_iter()
-            .zip(split_at_cuts(&mut s.world, &cuts, stride))
-            .zip(split_at_cuts(&mut s.velocity, &cuts, 1))
-            .map(|(((k0, rows), world), velocity)| (k0, rows, world, velocity))
-            .collect();
+        let pieces = predict_runs(&mut p.gear, &mut s.world, &mut s.velocity, &cuts, stride);
         let moved = AtomicBool::new(check.is_none());
         let seconds = for_each_run(self.team.as_deref(), pieces, |(k0, rows, world, velocity)| {
             let out = PredictOut { world, velocity, padded, stride, inv_dt, check };
