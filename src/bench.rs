@@ -325,28 +325,13 @@ fn time_state(
         sim.with_pool(|sim| (0..steps).try_for_each(|_| sim.step()))?;
         Ok(start.elapsed().as_secs_f64())
     };
+    let movable = sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
+    let block = cfg.block_steps.max(1);
     let mut single_steps = None;
     let (seconds, contacts_seen, versus) = match other.as_mut() {
         None if cfg.versus_single_steps => {
-            let block = cfg.block_steps.max(1);
-            let (mut seconds, mut seen, mut blocks) = (0.0, 0, Vec::new());
-            let mut left = cfg.steps;
-            while left > 0 {
-                let k = left.min(block);
-                let (batched, one_by_one) = if blocks.len() % 2 == 0 {
-                    let batched = timed(&mut sim, k)?;
-                    (batched, single(&mut sim, k)?)
-                } else {
-                    let one_by_one = single(&mut sim, k)?;
-                    (timed(&mut sim, k)?, one_by_one)
-                };
-                seconds += batched.0;
-                seen += batched.1;
-                blocks.push((batched.0, one_by_one));
-                left -= k;
-            }
+            let (seconds, seen, blocks) = alternating(&mut sim, cfg.steps, block, timed, single)?;
             let (speedup, speedup_median, speedup_min, speedup_max) = paired(&blocks);
-            let movable = sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
             single_steps = Some(SingleStepsReport {
                 particle_steps_per_second: movable as f64 * cfg.steps as f64 / (seconds * speedup),
                 speedup,
@@ -363,28 +348,17 @@ fn time_state(
             (seconds, seen, None)
         }
         Some((threads, other)) => {
-            let block = cfg.block_steps.max(1);
-            let (mut seconds, mut seen, mut blocks) = (0.0, 0, Vec::new());
-            let mut left = cfg.steps;
-            while left > 0 {
-                let k = left.min(block);
-                let (main, versus) = if blocks.len() % 2 == 0 {
-                    let main = timed(&mut sim, k)?;
-                    (main, timed(other, k)?.0)
-                } else {
-                    let versus = timed(other, k)?.0;
-                    (timed(&mut sim, k)?, versus)
-                };
-                seconds += main.0;
-                seen += main.1;
-                blocks.push((main.0, versus));
-                left -= k;
-            }
-            let versus = versus_report(&sim, other, *threads, &blocks, block, cfg.steps);
+            let (seconds, seen, blocks) = alternating(
+                &mut (&mut sim, &mut *other),
+                cfg.steps,
+                block,
+                |(sim, _), k| timed(sim, k),
+                |(_, other), k| Ok(timed(other, k)?.0),
+            )?;
+            let versus = versus_report(&sim, other, *threads, &blocks, block, cfg.steps, movable);
             (seconds, seen, Some(versus))
         }
     };
-    let movable = sim.state_view().particles.fixed.iter().filter(|f| !**f).count();
     let contacts = contacts_seen as f64 / cfg.steps.max(1) as f64;
     let narrow_phase = sim.narrow_phase_census(20);
     if let Some(dir) = &cfg.state_dir {
@@ -425,6 +399,37 @@ fn time_state(
     })
 }
 
+/// `steps` steps of `state` in blocks of `block`, alternately by `main` (wall seconds and
+/// touching pairs) and by `other` (wall seconds), which of the two comes first alternating too,
+/// so that the host's drift hits both alike; returns `main`'s seconds and touching pairs
+/// summed, and each block's `(main, other)` seconds.
+#[allow(clippy::type_complexity)]
+fn alternating<S>(
+    state: &mut S,
+    steps: u64,
+    block: u64,
+    main: impl Fn(&mut S, u64) -> Result<(f64, u64), EngineError>,
+    other: impl Fn(&mut S, u64) -> Result<f64, EngineError>,
+) -> Result<(f64, u64, Vec<(f64, f64)>), EngineError> {
+    let (mut seconds, mut seen, mut blocks) = (0.0, 0, Vec::new());
+    let mut left = steps;
+    while left > 0 {
+        let k = left.min(block);
+        let (mine, theirs) = if blocks.len() % 2 == 0 {
+            let mine = main(state, k)?;
+            (mine, other(state, k)?)
+        } else {
+            let theirs = other(state, k)?;
+            (main(state, k)?, theirs)
+        };
+        seconds += mine.0;
+        seen += mine.1;
+        blocks.push((mine.0, theirs));
+        left -= k;
+    }
+    Ok((seconds, seen, blocks))
+}
+
 /// Per-block wall seconds `(main, other)`: other over main for all blocks together, and the
 /// median, smallest and largest per block.
 fn paired(blocks: &[(f64, f64)]) -> (f64, f64, f64, f64) {
@@ -449,8 +454,8 @@ fn versus_report(
     blocks: &[(f64, f64)],
     block_steps: u64,
     steps: u64,
+    movable: usize,
 ) -> VersusReport {
-    let movable = other.state_view().particles.fixed.iter().filter(|f| !**f).count();
     let versus: f64 = blocks.iter().map(|&(_, v)| v).sum();
     let (speedup, speedup_median, speedup_min, speedup_max) = paired(blocks);
     let (a, b) = (sim.particles_in_id_order(), other.particles_in_id_order());

@@ -1215,13 +1215,12 @@ impl Simulation {
         // Elementwise per particle: any split gives the same bits.
         // A fixed particle gets zero acceleration: with its zero derivatives it keeps its bits.
         let isa = self.isa;
-        let mut inputs = CorrectInputs {
+        let inputs = CorrectInputs {
             row_load: &s.row_load,
             shared_rows: &s.shared_rows,
             end_load,
             ends_start,
             ends,
-            velocity: &[],
             inv_mass,
             inv_inertia,
             fixed,
@@ -1230,10 +1229,11 @@ impl Simulation {
             half_dt2,
         };
         if !predict_next {
-            inputs.velocity = &s.velocity;
+            let velocity = &s.velocity;
             let pieces = gear_runs(&mut p.gear, &cuts);
             let seconds = for_each_run(self.team.as_deref(), pieces, |(k0, rows)| {
-                isa.run(CorrectRun { k0, rows, inputs: &inputs })
+                let velocity = &velocity[k0..k0 + rows[0].len()];
+                isa.run(CorrectRun { k0, rows, velocity, inputs: &inputs })
             });
             self.parallel.correct.add(&seconds);
             return None;
@@ -1513,7 +1513,6 @@ struct CorrectInputs<'a> {
     end_load: &'a [EndLoad],
     ends_start: &'a [u32],
     ends: &'a [u32],
-    velocity: &'a [Coords],
     inv_mass: &'a [f64],
     inv_inertia: &'a [f64],
     fixed: &'a [bool],
@@ -1529,6 +1528,8 @@ struct CorrectInputs<'a> {
 struct CorrectRun<'a> {
     k0: usize,
     rows: [&'a mut [Coords]; GEAR_ORDER],
+    /// The rows' predicted velocities.
+    velocity: &'a [Coords],
     inputs: &'a CorrectInputs<'a>,
 }
 
@@ -1601,9 +1602,8 @@ impl Kernel for CorrectRun<'_> {
 
     #[inline(always)]
     fn run(self) {
-        let CorrectRun { k0, mut rows, inputs: c } = self;
+        let CorrectRun { k0, mut rows, velocity, inputs: c } = self;
         let len = rows[0].len();
-        let velocity = &c.velocity[k0..k0 + len];
         let mut accel = [[0.0; 3]; GEAR_BLOCK];
         for b0 in (0..len).step_by(GEAR_BLOCK) {
             let b1 = (b0 + GEAR_BLOCK).min(len);
